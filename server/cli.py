@@ -1,0 +1,115 @@
+"""The ``hfrr`` command: simulate, validate, serve."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from pydantic import ValidationError
+
+
+def _gain(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+    try:
+        return name.strip(), float(value)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"gain {name!r}: {value!r} is not a number") from exc
+
+
+def _add_simulate(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("simulate", help="run one closed-loop test on the simulated rig")
+    p.add_argument("--controller", choices=["dac", "pi", "pr", "open-loop"], default="dac")
+    p.add_argument("--frequency-hz", type=float, default=50.0)
+    p.add_argument("--amplitude-um", type=float, default=200.0)
+    p.add_argument("--normal-force-n", type=float, default=6.0)
+    p.add_argument("--duration-s", type=float, default=3.0)
+    p.add_argument("--ramp-s", type=float, default=0.0, help="soft ramp of the target, s")
+    p.add_argument(
+        "--gain",
+        type=_gain,
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="controller gain in SI (PI/PR: kp, ki; DAC: kp, ki, kpb, kib); repeatable",
+    )
+    p.add_argument("--voltage-amplitude-v", type=float, default=None, help="open-loop drive")
+    p.add_argument(
+        "--window",
+        choices=["hamming", "rect"],
+        default="hamming",
+        help="STFT window of the amplitude/offset estimator (hamming = paper eq. (18))",
+    )
+    p.add_argument("--travel-limit-um", type=float, default=None)
+    p.add_argument("--csv", type=Path, default=None, help="write every sample to this CSV")
+    p.add_argument("--json", action="store_true", help="print the figures as one JSON object")
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from server.simulate import SimulationSpec, run_simulation, write_csv
+
+    try:
+        spec = SimulationSpec(
+            controller=args.controller,
+            gains=dict(args.gain),
+            frequency_hz=args.frequency_hz,
+            amplitude_um=args.amplitude_um,
+            normal_force_n=args.normal_force_n,
+            duration_s=args.duration_s,
+            ramp_s=args.ramp_s,
+            voltage_amplitude_v=args.voltage_amplitude_v,
+            window=args.window,
+            travel_limit_um=args.travel_limit_um,
+        )
+        result = run_simulation(spec)
+    except (ValidationError, ValueError) as exc:
+        print(f"hfrr simulate: {exc}", file=sys.stderr)
+        return 2
+    if args.csv:
+        write_csv(result, args.csv)
+    s = result.summary
+    if args.json:
+        print(json.dumps(s))
+    else:
+        for key, value in s.items():
+            print(f"{key:>22}: {value}")
+    return 0
+
+
+def _cmd_validate(args: argparse.Namespace) -> int:
+    from server.validation import run_validation
+
+    run_validation(out_dir=args.out, docs_path=args.report)
+    return 0
+
+
+def _cmd_serve(args: argparse.Namespace) -> int:
+    print("hfrr serve: not built yet (see the rig service issue)", file=sys.stderr)
+    return 1
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="hfrr", description="HFRR Dashboard")
+    sub = parser.add_subparsers(dest="command", required=True)
+    _add_simulate(sub)
+    v = sub.add_parser("validate", help="reproduce the paper's section IV in simulation")
+    v.add_argument("--out", type=Path, default=Path("out/validation"))
+    v.add_argument(
+        "--report", type=Path, default=Path("docs/validation.md"), help="markdown report path"
+    )
+    sub.add_parser("serve", help="run the server")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    handlers = {"simulate": _cmd_simulate, "validate": _cmd_validate, "serve": _cmd_serve}
+    return handlers[args.command](args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,292 @@
+"""Typed controller objects over the compiled control laws, with one common interface.
+
+Every controller has typed ``gains``, builds the flat parameter and state vectors the kernel
+runs on, and offers ``step`` (one sample, from Python), ``reset`` and ``state`` (inspectable).
+"""
+
+from __future__ import annotations
+
+import math
+from enum import StrEnum
+from typing import Any, ClassVar, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from server.controllers.layout import (
+    CP_AMP_M,
+    CP_ANTIWINDUP,
+    CP_COS_WT0,
+    CP_FRAC,
+    CP_FREQ_HZ,
+    CP_KI,
+    CP_KIB,
+    CP_KIND,
+    CP_KP,
+    CP_KPB,
+    CP_NWIN,
+    CP_OMEGA0,
+    CP_PR_WD,
+    CP_RAMP_S,
+    CP_SIN_WT0,
+    CP_SIZE,
+    CP_T,
+    CP_T0,
+    CP_V_OPEN,
+    CP_VBUS,
+    CP_WINDOW,
+    CS_EA,
+    CS_I1,
+    CS_I2,
+    CS_R1,
+    CS_R2,
+    CS_SIZE,
+    CS_U,
+    ES_AMP,
+    ES_DC,
+    KIND_DAC,
+    KIND_OFF,
+    KIND_OPEN_LOOP,
+    KIND_PI,
+    KIND_PR,
+    WINDOW_HAMMING,
+    WINDOW_RECT,
+)
+from server.controllers.sdft import new_estimator, samples_per_period
+from server.controllers.steps import control_sample
+from server.devices.params import CONTROL_PERIOD_S
+
+
+class ControllerKind(StrEnum):
+    """Controller names as used by the CLI, the API and the DSP protocol."""
+
+    DAC = "dac"
+    PI = "pi"
+    PR = "pr"
+    OPEN_LOOP = "open-loop"
+    OFF = "off"
+
+
+_KIND_CODE = {
+    ControllerKind.DAC: KIND_DAC,
+    ControllerKind.PI: KIND_PI,
+    ControllerKind.PR: KIND_PR,
+    ControllerKind.OPEN_LOOP: KIND_OPEN_LOOP,
+    ControllerKind.OFF: KIND_OFF,
+}
+
+
+class _Gains(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+class PIGains(_Gains):
+    """Position PI, eq. (13). Tuned at Table IV (30 Hz / 100 um / 6 N), see docs/validation.md."""
+
+    kp: float = Field(3.0e4, ge=0, le=1e9, description="proportional gain, V/m")
+    ki: float = Field(1.0e6, ge=0, le=1e12, description="integral gain, V/(m s)")
+
+
+class PRGains(_Gains):
+    """Proportional-resonant, eq. (14); the paper's analysis uses kp = 10 (section IV-A)."""
+
+    kp: float = Field(10.0, ge=0, le=1e9, description="proportional gain, V/m")
+    ki: float = Field(1.0e4, ge=0, le=1e12, description="resonant gain, V/m")
+
+
+class DACGains(_Gains):
+    """Direct Amplitude Control, eq. (15). Tuned at Table IV, see docs/validation.md."""
+
+    kp: float = Field(5.0e3, ge=0, le=1e9, description="amplitude proportional gain, V/m")
+    ki: float = Field(5.0e5, ge=0, le=1e12, description="amplitude integral gain, V/(m s)")
+    kpb: float = Field(1.0e4, ge=0, le=1e9, description="offset proportional gain, V/m")
+    kib: float = Field(1.0e5, ge=0, le=1e12, description="offset integral gain, V/(m s)")
+
+
+class OpenLoopGains(_Gains):
+    """Open-loop sine drive: a fixed voltage amplitude (the paper's open-loop response test)."""
+
+    voltage_amplitude_v: float = Field(10.0, ge=0, le=1000, description="sine amplitude, V")
+
+
+Gains = PIGains | PRGains | DACGains | OpenLoopGains
+
+GAINS_TYPES: dict[ControllerKind, type[_Gains]] = {
+    ControllerKind.DAC: DACGains,
+    ControllerKind.PI: PIGains,
+    ControllerKind.PR: PRGains,
+    ControllerKind.OPEN_LOOP: OpenLoopGains,
+}
+
+Window = Literal["hamming", "rect"]
+
+
+class Controller:
+    """Common interface: typed gains, per-sample ``step``, ``reset``, inspectable ``state``.
+
+    ``frequency_hz`` is the drive/reference frequency, ``amplitude_m`` the target amplitude
+    (m), ``ramp_s`` a soft ramp of the target from 0. ``window`` selects the one-period STFT
+    window ("hamming" is eq. (18), "rect" the exact one-period DFT); ``antiwindup`` clamps the
+    integrators at the bus. The arrays ``cp``, ``cs``, ``es``, ``eb`` are what the kernel runs.
+    """
+
+    kind: ClassVar[ControllerKind]
+
+    def __init__(
+        self,
+        gains: _Gains,
+        *,
+        frequency_hz: float,
+        amplitude_m: float,
+        ramp_s: float = 0.0,
+        bus_voltage_v: float = 42.0,
+        period_s: float = CONTROL_PERIOD_S,
+        window: Window = "rect",
+        antiwindup: bool = True,
+        t0_s: float = 0.0,
+    ) -> None:
+        if frequency_hz <= 0 or not math.isfinite(frequency_hz):
+            raise ValueError(f"frequency_hz must be positive, got {frequency_hz}")
+        if frequency_hz * period_s > 0.25:
+            raise ValueError(f"frequency_hz={frequency_hz} too high for period {period_s} s")
+        self.gains = gains
+        self.frequency_hz = frequency_hz
+        self.amplitude_m = amplitude_m
+        self.window: Window = window
+        nwin, frac = samples_per_period(frequency_hz, period_s)
+        cp = np.zeros(CP_SIZE)
+        cp[CP_KIND] = _KIND_CODE[self.kind]
+        cp[CP_FREQ_HZ] = frequency_hz
+        cp[CP_AMP_M] = amplitude_m
+        cp[CP_RAMP_S] = ramp_s
+        cp[CP_VBUS] = bus_voltage_v
+        cp[CP_WINDOW] = WINDOW_HAMMING if window == "hamming" else WINDOW_RECT
+        cp[CP_NWIN] = nwin
+        cp[CP_FRAC] = frac
+        cp[CP_T] = period_s
+        cp[CP_ANTIWINDUP] = 1.0 if antiwindup else 0.0
+        self.set_start_time(cp, t0_s)
+        w0 = 2.0 * math.pi * frequency_hz
+        cp[CP_OMEGA0] = w0
+        cp[CP_PR_WD] = 2.0 / period_s * math.sin(w0 * period_s / 2.0)
+        self._fill_gains(cp)
+        self.cp = cp
+        self.cs = np.zeros(CS_SIZE)
+        self.es, self.eb = new_estimator(nwin)
+
+    def _fill_gains(self, cp: np.ndarray) -> None:
+        raise NotImplementedError
+
+    @staticmethod
+    def set_start_time(cp: np.ndarray, t0_s: float) -> None:
+        """Start the ramp and the reference phase at ``t0_s`` (s of simulated/DSP time)."""
+        w0t0 = 2.0 * math.pi * cp[CP_FREQ_HZ] * t0_s
+        cp[CP_T0] = t0_s
+        cp[CP_COS_WT0] = math.cos(w0t0)
+        cp[CP_SIN_WT0] = math.sin(w0t0)
+
+    def reset(self) -> None:
+        """Zero the integrators, resonator and estimator history (plant assumed at rest)."""
+        self.cs[:] = 0.0
+        self.es[:] = 0.0
+        self.eb[:] = 0.0
+
+    def step(self, k: int, x_meas_m: float) -> float:
+        """One control period at sample index ``k`` (t = k T); returns u_cmd in V."""
+        u, _, _, _ = control_sample(self.cp, self.cs, self.es, self.eb, k, x_meas_m)
+        return float(u)
+
+    def stop_drive(self) -> None:
+        """Switch the output off (u = 0) from the next sample on, keeping the state readable."""
+        self.cp[CP_KIND] = KIND_OFF
+
+    @property
+    def state(self) -> dict[str, float]:
+        """Integrators, resonator, last output and the estimator's reading (SI units)."""
+        return {
+            "integrator_1": float(self.cs[CS_I1]),
+            "integrator_2": float(self.cs[CS_I2]),
+            "resonator_1": float(self.cs[CS_R1]),
+            "resonator_2": float(self.cs[CS_R2]),
+            "u_v": float(self.cs[CS_U]),
+            "error_m": float(self.cs[CS_EA]),
+            "amplitude_m": float(self.es[ES_AMP]),
+            "dc_m": float(self.es[ES_DC]),
+        }
+
+
+class PIController(Controller):
+    """Position PI on e = a_r sin(w t) - x, eq. (13)."""
+
+    kind = ControllerKind.PI
+    gains: PIGains
+
+    def _fill_gains(self, cp: np.ndarray) -> None:
+        assert isinstance(self.gains, PIGains)
+        cp[CP_KP] = self.gains.kp
+        cp[CP_KI] = self.gains.ki
+
+
+class PRController(Controller):
+    """Proportional-resonant on the position error, eq. (14), w0 = 2 pi f_r."""
+
+    kind = ControllerKind.PR
+    gains: PRGains
+
+    def _fill_gains(self, cp: np.ndarray) -> None:
+        assert isinstance(self.gains, PRGains)
+        cp[CP_KP] = self.gains.kp
+        cp[CP_KI] = self.gains.ki
+
+
+class DACController(Controller):
+    """Direct Amplitude Control, eqs. (15)-(18), with e_a = a_r - a."""
+
+    kind = ControllerKind.DAC
+    gains: DACGains
+
+    def _fill_gains(self, cp: np.ndarray) -> None:
+        assert isinstance(self.gains, DACGains)
+        cp[CP_KP] = self.gains.kp
+        cp[CP_KI] = self.gains.ki
+        cp[CP_KPB] = self.gains.kpb
+        cp[CP_KIB] = self.gains.kib
+
+
+class OpenLoopDrive(Controller):
+    """u = V sin(w t): no feedback; the estimator still reports the amplitude."""
+
+    kind = ControllerKind.OPEN_LOOP
+    gains: OpenLoopGains
+
+    def _fill_gains(self, cp: np.ndarray) -> None:
+        assert isinstance(self.gains, OpenLoopGains)
+        cp[CP_V_OPEN] = self.gains.voltage_amplitude_v
+
+
+_CLASSES: dict[ControllerKind, type[Controller]] = {
+    ControllerKind.DAC: DACController,
+    ControllerKind.PI: PIController,
+    ControllerKind.PR: PRController,
+    ControllerKind.OPEN_LOOP: OpenLoopDrive,
+}
+
+
+def parse_gains(kind: ControllerKind | str, values: dict[str, Any] | None = None) -> _Gains:
+    """Typed gains for ``kind`` from a name -> value mapping (defaults for names not given).
+
+    Raises ``pydantic.ValidationError`` for unknown names or out-of-range values.
+    """
+    kind = ControllerKind(kind)
+    if kind is ControllerKind.OFF:
+        raise ValueError("the 'off' controller has no gains")
+    return GAINS_TYPES[kind].model_validate(values or {})
+
+
+def make_controller(
+    kind: ControllerKind | str, gains: _Gains | dict[str, Any] | None = None, **kwargs: Any
+) -> Controller:
+    """Build a controller of ``kind``; ``kwargs`` go to :class:`Controller`."""
+    kind = ControllerKind(kind)
+    typed = gains if isinstance(gains, _Gains) else parse_gains(kind, gains)
+    return _CLASSES[kind](typed, **kwargs)

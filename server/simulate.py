@@ -1,0 +1,179 @@
+"""One closed-loop test on the simulated rig from standstill: the engine of ``hfrr simulate``.
+
+Composes a controller, the plant and the kernel; returns the samples and the figures.
+SI inside; the summary at the edge carries units in its names (``amplitude_um``).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from server.controllers.base import ControllerKind, Window, make_controller, parse_gains
+from server.devices.kernel import (
+    OUT_AMP,
+    OUT_DC,
+    OUT_FCONTACT,
+    OUT_FF,
+    OUT_I,
+    OUT_T,
+    OUT_U,
+    OUT_X,
+    OUT_XM,
+    TRIP_NONE,
+    TRIP_NONFINITE,
+    TRIP_TRAVEL,
+)
+from server.devices.params import LoadSplit, PlantParams, RigParams
+from server.devices.scenarios import Scenario
+from server.devices.sensors import SensorNoise
+from server.devices.simulator import Block, Simulation
+from server.metrics import run_figures
+
+TRIP_REASONS = {TRIP_TRAVEL: "travel", TRIP_NONFINITE: "non_finite"}
+
+
+class SimulationSpec(BaseModel):
+    """What to simulate. Units are in the names; gains are SI (V/m, V/(m s))."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    controller: ControllerKind = ControllerKind.DAC
+    gains: dict[str, float] = Field(default_factory=dict)
+    frequency_hz: float = Field(50.0, gt=0, le=500)
+    amplitude_um: float = Field(200.0, ge=0, le=5000)
+    normal_force_n: float = Field(6.0, ge=0, le=50)
+    duration_s: float = Field(3.0, gt=0, le=86400)
+    ramp_s: float = Field(0.0, ge=0, le=600)
+    voltage_amplitude_v: float | None = Field(None, ge=0, le=1000)
+    window: Window = "hamming"
+    antiwindup: bool = True
+    travel_limit_um: float | None = Field(None, gt=0)
+    scenario: Scenario = Field(default_factory=Scenario)
+    noise: SensorNoise = Field(default_factory=SensorNoise)
+    plant: PlantParams = Field(default_factory=lambda: PlantParams.model_validate({}))
+    rig: RigParams = Field(default_factory=lambda: RigParams.model_validate({}))
+    split: LoadSplit = Field(default_factory=lambda: LoadSplit.model_validate({}))
+
+
+@dataclass
+class SimulationResult:
+    """Samples of the whole run and the figures of :func:`server.metrics.run_figures`."""
+
+    spec: SimulationSpec
+    block: Block
+    summary: dict[str, Any]
+
+
+def build_simulation(spec: SimulationSpec) -> Simulation:
+    """Controller + plant for ``spec``, at rest, ready to run."""
+    gains_in: dict[str, float] = dict(spec.gains)
+    if spec.controller is ControllerKind.OPEN_LOOP and spec.voltage_amplitude_v is not None:
+        gains_in["voltage_amplitude_v"] = spec.voltage_amplitude_v
+    gains = parse_gains(spec.controller, gains_in)
+    ctrl = make_controller(
+        spec.controller,
+        gains,
+        frequency_hz=spec.frequency_hz,
+        amplitude_m=spec.amplitude_um * 1e-6,
+        ramp_s=spec.ramp_s,
+        bus_voltage_v=spec.rig.bus_voltage_v,
+        period_s=spec.rig.control_period_s,
+        window=spec.window,
+        antiwindup=spec.antiwindup,
+    )
+    limit = spec.travel_limit_um * 1e-6 if spec.travel_limit_um else math.inf
+    return Simulation(
+        ctrl,
+        plant=spec.plant,
+        rig=spec.rig,
+        split=spec.split,
+        normal_force_n=spec.normal_force_n,
+        scenario=spec.scenario,
+        noise=spec.noise,
+        x_limit_m=limit,
+    )
+
+
+def run_simulation(spec: SimulationSpec, block_size: int = 10_000) -> SimulationResult:
+    """Run ``spec`` from standstill for its duration and compute its figures."""
+    sim = build_simulation(spec)
+    block = sim.run_for(spec.duration_s, block=block_size)
+    return SimulationResult(spec=spec, block=block, summary=summarise(spec, block))
+
+
+def summarise(spec: SimulationSpec, block: Block) -> dict[str, Any]:
+    """The ``hfrr simulate --json`` object (units in the names)."""
+    d = block.data
+    target = spec.amplitude_um * 1e-6
+    tripped = block.trip_code != TRIP_NONE
+    out: dict[str, Any] = {
+        "controller": spec.controller.value,
+        "gains": dict(spec.gains),
+        "frequency_hz": spec.frequency_hz,
+        "target_amplitude_um": spec.amplitude_um,
+        "normal_force_n": spec.normal_force_n,
+        "duration_s": spec.duration_s,
+        "simulated_s": float(block.n * spec.rig.control_period_s),
+        "samples": block.n,
+        "tripped": tripped,
+        "trip_reason": TRIP_REASONS.get(block.trip_code) if tripped else None,
+    }
+    usable = block.n * spec.rig.control_period_s >= max(0.1, 2.0 / spec.frequency_hz)
+    if usable:
+        window_s = min(0.5, 0.5 * block.n * spec.rig.control_period_s)
+        fig = run_figures(d[OUT_T], d[OUT_XM], d[OUT_U], spec.frequency_hz, target, window_s)
+        out.update(
+            amplitude_um=_finite(fig.amplitude_m * 1e6),
+            rel_amplitude_error=_finite(fig.rel_amplitude_error),
+            rel_offset=_finite(fig.rel_offset),
+            thd=_finite(fig.thd),
+            t_converge_s=fig.t_converge_s,
+            max_abs_voltage_v=_finite(fig.max_abs_voltage_v),
+        )
+    else:
+        out.update(
+            amplitude_um=None,
+            rel_amplitude_error=None,
+            rel_offset=None,
+            thd=None,
+            t_converge_s=None,
+            max_abs_voltage_v=_finite(float(np.max(np.abs(d[OUT_U]))) if block.n else 0.0),
+        )
+    out["max_abs_position_um"] = _finite(float(np.max(np.abs(d[OUT_X]))) * 1e6) if block.n else 0.0
+    return out
+
+
+def _finite(value: float) -> float | None:
+    return value if math.isfinite(value) else None
+
+
+CSV_COLUMNS = (
+    ("t_s", OUT_T, 1.0),
+    ("position_um", OUT_X, 1e6),
+    ("measured_position_um", OUT_XM, 1e6),
+    ("voltage_v", OUT_U, 1.0),
+    ("current_a", OUT_I, 1.0),
+    ("friction_n", OUT_FF, 1.0),
+    ("contact_friction_n", OUT_FCONTACT, 1.0),
+    ("amplitude_estimate_um", OUT_AMP, 1e6),
+    ("offset_estimate_um", OUT_DC, 1e6),
+)
+
+
+def write_csv(result: SimulationResult, path: Path) -> None:
+    """Write every sample as CSV with units in the column names and a ``#`` header."""
+    d = result.block.data
+    with path.open("w", newline="") as fh:
+        fh.write(f"# hfrr simulate: {result.spec.model_dump_json(exclude={'plant', 'rig'})}\n")
+        w = csv.writer(fh)
+        w.writerow([name for name, _, _ in CSV_COLUMNS] + ["friction_sensor_n", "normal_force_n"])
+        cols = [d[row] * scale for _, row, scale in CSV_COLUMNS]
+        cols += [result.block.friction_sensor_n, result.block.normal_force_sensor_n]
+        w.writerows(np.column_stack(cols).tolist())
