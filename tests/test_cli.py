@@ -23,14 +23,15 @@ KEYS = {
 
 
 def simulate(*args: str) -> dict:
-    out = subprocess.run([*HFRR, "simulate", "--json", *args], capture_output=True, text=True,
-                         check=True)
+    out = subprocess.run(
+        [*HFRR, "simulate", "--json", *args], capture_output=True, text=True, check=True
+    )
     return json.loads(out.stdout)
 
 
 def test_dac_default_converges() -> None:
     s = simulate("--controller", "dac")
-    assert KEYS <= set(s)
+    assert set(s) >= KEYS
     assert abs(s["rel_amplitude_error"]) < 1e-3
     assert abs(s["amplitude_um"] - 200.0) < 0.2
     assert s["t_converge_s"] is not None and s["t_converge_s"] < 0.5
@@ -45,8 +46,18 @@ def test_pi_has_steady_state_error() -> None:
 
 def test_gain_option_and_csv(tmp_path: Path) -> None:
     csv_path = tmp_path / "run.csv"
-    s = simulate("--controller", "pi", "--gain", "kp=1000", "--gain", "ki=0",
-                 "--duration-s", "0.5", "--csv", str(csv_path))
+    s = simulate(
+        "--controller",
+        "pi",
+        "--gain",
+        "kp=1000",
+        "--gain",
+        "ki=0",
+        "--duration-s",
+        "0.5",
+        "--csv",
+        str(csv_path),
+    )
     assert s["gains"] == {"kp": 1000.0, "ki": 0.0}
     lines = csv_path.read_text().splitlines()
     assert lines[0].startswith("#")

@@ -53,7 +53,9 @@ def test_pi_equation_13() -> None:
 def test_dac_error_sign_is_ar_minus_a() -> None:
     """e_a = a_r - a (eq. (16) corrected): below target the modulation grows."""
     c = make_controller(
-        "dac", {"kp": 0.0, "ki": 1e5, "kpb": 0.0, "kib": 0.0}, frequency_hz=50.0,
+        "dac",
+        {"kp": 0.0, "ki": 1e5, "kpb": 0.0, "kib": 0.0},
+        frequency_hz=50.0,
         amplitude_m=100e-6,
     )
     for k in range(400):
@@ -64,15 +66,21 @@ def test_dac_error_sign_is_ar_minus_a() -> None:
 
 def test_dac_antiwindup_keeps_voltage_in_bus_and_integrator_bounded() -> None:
     c = make_controller(
-        "dac", {"kp": 1e6, "ki": 1e9, "kpb": 1e6, "kib": 1e9}, frequency_hz=50.0,
-        amplitude_m=1e-3, bus_voltage_v=42.0,
+        "dac",
+        {"kp": 1e6, "ki": 1e9, "kpb": 1e6, "kib": 1e9},
+        frequency_hz=50.0,
+        amplitude_m=1e-3,
+        bus_voltage_v=42.0,
     )
     us = np.array([c.step(k, 0.0) for k in range(2000)])
     assert np.max(np.abs(us)) <= 42.0 + 1e-9
     assert c.state["integrator_1"] * 1e9 <= 42.0 + 1e-9
     plain = make_controller(
-        "dac", {"kp": 1e6, "ki": 1e9, "kpb": 1e6, "kib": 1e9}, frequency_hz=50.0,
-        amplitude_m=1e-3, antiwindup=False,
+        "dac",
+        {"kp": 1e6, "ki": 1e9, "kpb": 1e6, "kib": 1e9},
+        frequency_hz=50.0,
+        amplitude_m=1e-3,
+        antiwindup=False,
     )
     for k in range(2000):
         plain.step(k, 0.0)
@@ -113,8 +121,10 @@ def test_ramp_soft_starts_target() -> None:
 
 
 def test_open_loop_is_a_fixed_sine() -> None:
-    c = make_controller("open-loop", {"voltage_amplitude_v": 7.0}, frequency_hz=50.0,
-                        amplitude_m=0.0)
+    c = make_controller(
+        "open-loop", {"voltage_amplitude_v": 7.0}, frequency_hz=50.0, amplitude_m=0.0
+    )
     us = [c.step(k, 123.0) for k in range(200)]
-    assert us == pytest.approx([7.0 * math.sin(2 * math.pi * 50 * k * 1e-4) for k in range(200)],
-                               abs=1e-12)
+    assert us == pytest.approx(
+        [7.0 * math.sin(2 * math.pi * 50 * k * 1e-4) for k in range(200)], abs=1e-12
+    )

@@ -16,8 +16,11 @@ PERIOD = 1e-4
 
 def run_estimator(signal, frequency_hz: float, window: str, seconds: float = 0.5):
     ctrl = make_controller(
-        "open-loop", {"voltage_amplitude_v": 0.0}, frequency_hz=frequency_hz,
-        amplitude_m=0.0, window=window,
+        "open-loop",
+        {"voltage_amplitude_v": 0.0},
+        frequency_hz=frequency_hz,
+        amplitude_m=0.0,
+        window=window,
     )
     n = round(seconds / PERIOD)
     amp = np.empty(n)

@@ -61,9 +61,13 @@ def test_contact_friction_scales_with_normal_force() -> None:
     assert g == pytest.approx(split.contact_mu_ref * 6.0 / 46.49)
     lam10 = load_factor(pp, split.contact_scale(10.0))
     assert lam10 == pytest.approx(1.0 + g * (10.0 / 6.0 - 1.0))
-    ctrl = make_controller("open-loop", {"voltage_amplitude_v": 5.0}, frequency_hz=50, amplitude_m=0)
+    ctrl = make_controller(
+        "open-loop", {"voltage_amplitude_v": 5.0}, frequency_hz=50, amplitude_m=0
+    )
     b6 = Simulation(ctrl, normal_force_n=6.0).run_for(0.5)
-    ctrl = make_controller("open-loop", {"voltage_amplitude_v": 5.0}, frequency_hz=50, amplitude_m=0)
+    ctrl = make_controller(
+        "open-loop", {"voltage_amplitude_v": 5.0}, frequency_hz=50, amplitude_m=0
+    )
     b10 = Simulation(ctrl, normal_force_n=10.0).run_for(0.5)
     # friction coefficient = contact friction / normal force: about mu_ref in gross sliding
     mu6 = np.max(np.abs(b6.data[OUT_FCONTACT])) / 6.0
@@ -111,7 +115,9 @@ def test_encoder_quantisation() -> None:
     assert quantise(1.26e-6, 5e-7) == pytest.approx(1.5e-6)
     assert quantise(-0.74e-6, 5e-7) == pytest.approx(-0.5e-6)
     assert quantise(3.3e-7, 0.0) == 3.3e-7
-    ctrl = make_controller("open-loop", {"voltage_amplitude_v": 3.0}, frequency_hz=50, amplitude_m=0)
+    ctrl = make_controller(
+        "open-loop", {"voltage_amplitude_v": 3.0}, frequency_hz=50, amplitude_m=0
+    )
     b = Simulation(ctrl).run_for(0.1)
     steps = b.data[OUT_XM] / 5e-7
     assert np.allclose(steps, np.round(steps), atol=1e-6)

@@ -175,4 +175,3 @@ def control_sample(
         u = 0.0
     cs[CS_U] = u
     return u, amp, dc, a_ref
-
