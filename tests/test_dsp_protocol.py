@@ -1,0 +1,761 @@
+"""The DSP binary protocol (server/devices/dsp_protocol.py against docs/dsp-protocol.md)."""
+
+from __future__ import annotations
+
+import itertools
+import re
+import struct
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+
+from server.devices import dsp_protocol as p
+
+SETTINGS = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+DOC = Path(__file__).resolve().parents[1] / "docs" / "dsp-protocol.md"
+
+# ---------------------------------------------------------------------------------------------
+# Strategies
+# ---------------------------------------------------------------------------------------------
+
+u32 = st.integers(0, 2**32 - 1)
+printable = st.text(st.characters(min_codepoint=0x20, max_codepoint=0x7E), max_size=32)
+gain = st.floats(0.0, 1e12, allow_nan=False, allow_infinity=False)
+
+hellos = st.builds(
+    p.Hello,
+    protocol_version=st.just(p.PROTOCOL_VERSION),
+    firmware_id=printable,
+    capabilities=u32.map(p.Capability),
+    sample_rate_hz=st.integers(1, 2**32 - 1),
+)
+
+
+@st.composite
+def configures(draw: st.DrawFn) -> p.Configure:
+    travel = draw(st.floats(1e-6, 1.0))
+    vlimit = draw(st.floats(0.1, 1000.0))
+    return p.Configure(
+        controller=draw(st.sampled_from(p.ControllerCode)),
+        frequency_hz=draw(st.floats(0.01, 2500.0)),
+        amplitude_m=draw(st.floats(0.0, travel)),
+        kp=draw(gain),
+        ki=draw(gain),
+        kpb=draw(gain),
+        kib=draw(gain),
+        voltage_amplitude_v=draw(st.floats(0.0, vlimit)),
+        ramp_s=draw(st.floats(0.0, 100.0)),
+        travel_limit_m=travel,
+        voltage_limit_v=vlimit,
+        heartbeat_timeout_ms=draw(st.integers(1, 2**32 - 1)),
+        decimation=draw(st.integers(1, 65535)),
+        flags=p.ConfigFlags(draw(st.integers(0, 3))),
+    )
+
+
+@st.composite
+def samples(draw: st.DrawFn) -> p.Samples:
+    n = draw(st.integers(1, p.MAX_SAMPLES_PER_PAGE))
+    raw = draw(st.binary(min_size=20 * n, max_size=20 * n))  # any bit pattern, NaN included
+    return p.Samples(
+        first_sample_index=draw(st.integers(0, 2**64 - 1)),
+        decimation=draw(st.integers(1, 65535)),
+        records=np.frombuffer(raw, dtype=p.SAMPLE_DTYPE),
+    )
+
+
+@st.composite
+def statuses(draw: st.DrawFn) -> p.Status:
+    state = draw(st.sampled_from(p.State))
+    trips = draw(st.integers(1, p.TRIP_MASK_DEFINED)) if state == p.State.TRIPPED else 0
+    return p.Status(
+        state=state,
+        flags=p.StatusFlags(draw(st.integers(0, 3))),
+        trip_mask=p.Trip(trips),
+        rx_errors=draw(u32),
+        samples_sent=draw(st.integers(0, 2**64 - 1)),
+        samples_dropped=draw(u32),
+    )
+
+
+messages: st.SearchStrategy[p.Message] = st.one_of(
+    hellos,
+    configures(),
+    st.just(p.Start()),
+    st.just(p.Stop()),
+    st.builds(p.Heartbeat, flags=st.integers(0, 3).map(p.HeartbeatFlags)),
+    samples(),
+    statuses(),
+    st.builds(p.Ack, acked_seq=u32, acked_type=st.integers(0, 255)),
+    st.builds(
+        p.Nack,
+        acked_seq=u32,
+        acked_type=st.integers(0, 255),
+        error=st.sampled_from(p.ErrorCode),
+        detail=st.integers(0, 65535),
+    ),
+)
+
+# One hand-written example per message type.
+EXAMPLES: list[p.Message] = [
+    p.Hello(1, "hfrr-dsp 1.0.0", p.Capability.DAC | p.Capability.PI, 10_000),
+    p.Configure(p.ControllerCode.DAC, 50.0, 100e-6, kp=5e4, ki=5e6, kpb=5e4, kib=5e6, ramp_s=0.5),
+    p.Configure(p.ControllerCode.OPEN_LOOP, 30.0, voltage_amplitude_v=10.0, decimation=25),
+    p.Start(),
+    p.Stop(),
+    p.Heartbeat(p.HeartbeatFlags.REQUEST_HELLO | p.HeartbeatFlags.REQUEST_STATUS),
+    p.Samples.from_arrays(
+        12_345,
+        2,
+        position_counts=np.arange(-25, 25),
+        voltage_v=np.linspace(-42, 42, 50),
+        friction_n=np.linspace(-3, 3, 50),
+        normal_force_n=np.full(50, 6.0),
+        amplitude_m=np.full(50, 1e-4),
+    ),
+    p.Status(p.State.TRIPPED, p.StatusFlags.CONFIGURED, p.Trip.TRAVEL | p.Trip.HEARTBEAT_LOST),
+    p.Ack(7, p.MsgType.CONFIGURE),
+    p.Nack(8, p.MsgType.CONFIGURE, p.ErrorCode.BAD_VALUE, detail=28),
+]
+
+
+def raw_frame(
+    msg_type: int, payload: bytes, seq: int = 0, *, version: int = 1, length: int | None = None
+) -> bytes:
+    """A hand-built decoded frame with a correct CRC (independent of encode_raw_frame)."""
+    n = len(payload) if length is None else length
+    body = struct.pack("<BBHI", version, msg_type, n, seq) + payload
+    return body + struct.pack("<I", crc32_reference(body))
+
+
+def crc32_reference(data: bytes) -> int:
+    """Bit-by-bit CRC-32 from the document's parameters (poly 0x04C11DB7 reflected)."""
+    crc = 0xFFFFFFFF
+    for byte in data:
+        crc ^= byte
+        for _ in range(8):
+            crc = (crc >> 1) ^ 0xEDB88320 if crc & 1 else crc >> 1
+    return crc ^ 0xFFFFFFFF
+
+
+# ---------------------------------------------------------------------------------------------
+# CRC and COBS
+# ---------------------------------------------------------------------------------------------
+
+
+def test_crc_check_value_and_residue() -> None:
+    assert p.crc32(b"123456789") == 0xCBF43926
+    assert crc32_reference(b"123456789") == 0xCBF43926
+    body = b"123456789"
+    assert p.crc32(body + p.crc32(body).to_bytes(4, "little")) == 0x2144DF1C
+
+
+@SETTINGS
+@given(st.binary(max_size=300))
+def test_crc_matches_bitwise_reference(data: bytes) -> None:
+    assert p.crc32(data) == crc32_reference(data)
+
+
+def _h(s: str) -> bytes:
+    return bytes.fromhex(s)
+
+
+_R254 = bytes(range(1, 255))  # 01 .. FE
+COBS_VECTORS = [  # Cheshire & Baker / Wikipedia "Consistent Overhead Byte Stuffing" examples
+    (b"", _h("01")),
+    (_h("00"), _h("01 01")),
+    (_h("00 00"), _h("01 01 01")),
+    (_h("00 11 00"), _h("01 02 11 01")),
+    (_h("11 22 00 33"), _h("03 11 22 02 33")),
+    (_h("11 22 33 44"), _h("05 11 22 33 44")),
+    (_h("11 00 00 00"), _h("02 11 01 01 01")),
+    (_R254, b"\xff" + _R254),
+    (b"\x00" + _R254, b"\x01\xff" + _R254),
+    (_R254 + b"\xff", b"\xff" + _R254 + b"\x02\xff"),
+    (bytes(range(2, 256)) + b"\x00", b"\xff" + bytes(range(2, 256)) + b"\x01\x01"),
+    (bytes(range(3, 256)) + b"\x00\x01", b"\xfe" + bytes(range(3, 256)) + b"\x02\x01"),
+]
+
+
+@pytest.mark.parametrize(("plain", "encoded"), COBS_VECTORS)
+def test_cobs_known_vectors(plain: bytes, encoded: bytes) -> None:
+    assert p.cobs_encode(plain) == encoded
+    assert p.cobs_decode(encoded) == plain
+
+
+@SETTINGS
+@given(st.binary(max_size=2000) | st.lists(st.sampled_from([0, 1, 255]), max_size=800).map(bytes))
+def test_cobs_round_trip_no_zero_bounded_overhead(data: bytes) -> None:
+    enc = p.cobs_encode(data)
+    assert 0 not in enc
+    assert len(enc) <= p.cobs_max_encoded_len(len(data))
+    assert p.cobs_decode(enc) == data
+
+
+@pytest.mark.parametrize("bad", [b"", b"\x00", b"\x05\x11\x22", b"\x02\x11\x00\x01", b"\xff"])
+def test_cobs_decode_rejects_malformed(bad: bytes) -> None:
+    with pytest.raises(p.ProtocolError) as err:
+        p.cobs_decode(bad)
+    assert err.value.code == p.ErrorCode.BAD_FRAMING
+
+
+# ---------------------------------------------------------------------------------------------
+# Messages and frames
+# ---------------------------------------------------------------------------------------------
+
+
+def test_examples_cover_every_message_type() -> None:
+    assert {m.TYPE for m in EXAMPLES} == set(p.MsgType)
+
+
+@pytest.mark.parametrize("msg", EXAMPLES, ids=lambda m: type(m).__name__)
+def test_round_trip_example(msg: p.Message) -> None:
+    wire = p.encode_frame(msg, 0xFFFF_FFFF)
+    assert wire.endswith(b"\x00") and wire.count(0) == 1
+    assert p.decode_frame(wire) == (0xFFFF_FFFF, msg)
+    assert p.decode_frame(wire[:-1]) == (0xFFFF_FFFF, msg)
+
+
+@SETTINGS
+@given(msg=messages, seq=u32)
+def test_round_trip_every_message_type(msg: p.Message, seq: int) -> None:
+    wire = p.encode_frame(msg, seq)
+    assert wire.count(0) == 1 and wire[-1] == 0
+    assert len(wire) <= p.frame_wire_len(len(msg.payload())) <= p.MAX_WIRE_FRAME_LEN
+    got_seq, got = p.decode_frame(wire)
+    assert got_seq == seq
+    assert got == msg
+    assert type(got) is type(msg)
+    assert p.FrameDecoder().feed(wire) == [(seq, msg)]
+
+
+@pytest.mark.parametrize(
+    ("cls", "payload_len", "wire_len"),
+    [
+        (p.Hello, 41, 55),
+        (p.Configure, 48, 62),
+        (p.Start, 0, 14),
+        (p.Stop, 0, 14),
+        (p.Heartbeat, 1, 15),
+        (p.Status, 20, 34),
+        (p.Ack, 5, 19),
+        (p.Nack, 8, 22),
+    ],
+)
+def test_fixed_payload_sizes(cls: Any, payload_len: int, wire_len: int) -> None:
+    assert payload_len == cls.PAYLOAD_LEN
+    assert p.frame_wire_len(payload_len) == wire_len
+    example = next(m for m in EXAMPLES if type(m) is cls)
+    assert len(example.payload()) == payload_len
+
+
+def test_samples_page_layout() -> None:
+    assert p.SAMPLE_DTYPE.itemsize == p.SAMPLE_RECORD_LEN == 20
+    assert p.SAMPLE_DTYPE.names == (
+        "position_counts",
+        "voltage_v",
+        "friction_n",
+        "normal_force_n",
+        "amplitude_m",
+    )
+    record = np.array([(-2, 1.5, -0.25, 6.0, 1e-4)], dtype=p.SAMPLE_DTYPE)
+    assert record.tobytes() == struct.pack("<iffff", -2, 1.5, -0.25, 6.0, 1e-4)
+    full = next(m for m in EXAMPLES if isinstance(m, p.Samples))
+    assert len(full.payload()) == 12 + 20 * 50 == p.MAX_PAYLOAD_LEN
+    assert len(p.encode_raw_frame(full, 0)) == p.MAX_RAW_FRAME_LEN == 1024
+    assert p.frame_wire_len(p.MAX_PAYLOAD_LEN) == p.MAX_WIRE_FRAME_LEN == 1030
+
+
+def test_samples_decode_to_numpy_view() -> None:
+    page = p.Samples.from_arrays(
+        1000,
+        4,
+        position_counts=[200, -3, 7],
+        voltage_v=[1.5, -2.0, 0.0],
+        friction_n=[0.25, -0.25, 1.0],
+        normal_force_n=[6.0, 6.0, 6.5],
+        amplitude_m=[1e-4, 1e-4, 2e-4],
+    )
+    _, got = p.decode_frame(p.encode_frame(page, 1))
+    assert isinstance(got, p.Samples)
+    rec = got.records
+    assert rec.dtype == p.SAMPLE_DTYPE
+    assert not rec.flags.writeable
+    assert rec.base is not None  # a view of the frame bytes, not a Python-built copy
+    assert rec["position_counts"].tolist() == [200, -3, 7]
+    np.testing.assert_array_equal(rec["voltage_v"], np.array([1.5, -2.0, 0.0], dtype=np.float32))
+    np.testing.assert_allclose(got.position_m, [1e-4, -1.5e-6, 3.5e-6])
+    assert got.sample_indices.tolist() == [1000, 1004, 1008]
+    assert got.next_sample_index == 1012
+    np.testing.assert_allclose(got.times_s(10_000), [0.1, 0.1004, 0.1008])
+
+
+def test_samples_copy_writable_input() -> None:
+    rec = np.zeros(3, dtype=p.SAMPLE_DTYPE)
+    page = p.Samples(0, 1, rec)
+    rec["voltage_v"] = 5.0
+    assert page.records["voltage_v"].tolist() == [0.0, 0.0, 0.0]
+    assert not page.records.flags.writeable
+
+
+def test_float_fields_are_float32_on_construction() -> None:
+    cfg = p.Configure(p.ControllerCode.PI, 30.1, 1e-4, kp=0.1)
+    assert cfg.kp == float(np.float32(0.1)) != 0.1
+    assert cfg.frequency_hz == float(np.float32(30.1))
+    assert p.decode_frame(p.encode_frame(cfg, 3))[1] == cfg
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "offset"),
+    [
+        ({"controller": 4}, 0),
+        ({"flags": 0x04}, 1),
+        ({"decimation": 0}, 2),
+        ({"decimation": 65536}, 2),
+        ({"heartbeat_timeout_ms": 0}, 4),
+        ({"kp": -1.0}, 8),
+        ({"kib": float("nan")}, 20),
+        ({"frequency_hz": 0.0}, 24),
+        ({"frequency_hz": float("inf")}, 24),
+        ({"amplitude_m": 2e-3, "travel_limit_m": 1e-3}, 28),
+        ({"voltage_amplitude_v": 50.0, "voltage_limit_v": 42.0}, 32),
+        ({"ramp_s": -0.1}, 36),
+        ({"travel_limit_m": 0.0, "amplitude_m": 0.0}, 40),
+        ({"voltage_limit_v": 1e39}, 44),
+    ],
+)
+def test_configure_rejects_bad_values(kwargs: dict[str, object], offset: int) -> None:
+    args: dict[str, object] = {"controller": p.ControllerCode.DAC, "frequency_hz": 50.0}
+    args.update(kwargs)
+    with pytest.raises(p.ProtocolError) as err:
+        p.Configure(**args)  # type: ignore[arg-type]
+    assert err.value.code == p.ErrorCode.BAD_VALUE
+    assert err.value.detail == offset
+    assert isinstance(err.value, ValueError)
+
+
+@pytest.mark.parametrize(
+    "build",
+    [
+        lambda: p.Hello(0, "x", p.Capability.NONE, 10_000),
+        lambda: p.Hello(1, "é", p.Capability.NONE, 10_000),
+        lambda: p.Hello(1, "x" * 33, p.Capability.NONE, 10_000),
+        lambda: p.Hello(1, "x", p.Capability.NONE, 0),
+        lambda: p.Heartbeat(p.HeartbeatFlags(4)),
+        lambda: p.Status(p.State.RUNNING, trip_mask=p.Trip.TRAVEL),
+        lambda: p.Status(p.State.TRIPPED),
+        lambda: p.Status(p.State.TRIPPED, trip_mask=p.Trip(0x20)),
+        lambda: p.Status(p.State.IDLE, p.StatusFlags(4)),
+        lambda: p.Status(4),  # type: ignore[arg-type]
+        lambda: p.Ack(2**32, 0x82),
+        lambda: p.Nack(1, 0x82, 0),  # type: ignore[arg-type]
+        lambda: p.Samples(0, 1, np.zeros(51, dtype=p.SAMPLE_DTYPE)),
+        lambda: p.Samples(0, 1, np.zeros(0, dtype=p.SAMPLE_DTYPE)),
+        lambda: p.Samples(0, 0, np.zeros(1, dtype=p.SAMPLE_DTYPE)),
+        lambda: p.Samples(0, 1, np.zeros(3)),  # type: ignore[arg-type]
+        lambda: p.Samples.from_arrays(
+            0,
+            1,
+            position_counts=[1, 2],
+            voltage_v=[1.0],
+            friction_n=[1, 2],
+            normal_force_n=[1, 2],
+            amplitude_m=[1, 2],
+        ),
+    ],
+)
+def test_messages_reject_bad_values(build: object) -> None:
+    with pytest.raises(p.ProtocolError) as err:
+        build()  # type: ignore[operator]
+    assert err.value.code == p.ErrorCode.BAD_VALUE
+
+
+def test_encode_frame_rejects_bad_seq() -> None:
+    with pytest.raises(p.ProtocolError):
+        p.encode_frame(p.Start(), 2**32)
+    with pytest.raises(p.ProtocolError):
+        p.encode_frame(p.Start(), -1)
+
+
+def _flip_last(raw: bytes) -> bytes:
+    return raw[:-1] + bytes((raw[-1] ^ 0x01,))
+
+
+def _patch(payload: bytes, offset: int, value: int) -> bytes:
+    return payload[:offset] + bytes((value,)) + payload[offset + 1 :]
+
+
+def _hello_payload(version: int = 1, fid: bytes = b"fw", rate: int = 10_000) -> bytes:
+    return struct.pack("<B32sII", version, fid, 0, rate)
+
+
+_CFG = EXAMPLES[1].payload()
+
+
+@pytest.mark.parametrize(
+    ("raw", "code"),
+    [
+        (b"\x01\x82\x00\x00\x00\x00\x00", p.ErrorCode.BAD_LENGTH),  # < header + CRC
+        (raw_frame(0x03, bytes(p.MAX_PAYLOAD_LEN + 1)), p.ErrorCode.BAD_LENGTH),  # > 1024
+        (_flip_last(raw_frame(0x82, b"", 5)), p.ErrorCode.BAD_CRC),
+        (raw_frame(0x82, b"", version=2), p.ErrorCode.BAD_VERSION),
+        (raw_frame(0x01, _hello_payload(0), version=0), p.ErrorCode.BAD_VERSION),
+        (raw_frame(0x82, b"", length=1), p.ErrorCode.BAD_LENGTH),
+        (raw_frame(0x00, b""), p.ErrorCode.UNKNOWN_TYPE),
+        (raw_frame(0x85, b""), p.ErrorCode.UNKNOWN_TYPE),
+        (raw_frame(0x82, b"\x00"), p.ErrorCode.BAD_LENGTH),
+        (raw_frame(0x84, b""), p.ErrorCode.BAD_LENGTH),
+        (raw_frame(0x84, b"\x80"), p.ErrorCode.BAD_VALUE),
+        (raw_frame(0x81, _CFG), None),
+        (raw_frame(0x81, _patch(_CFG, 0, 7)), p.ErrorCode.BAD_VALUE),
+        (raw_frame(0x81, _patch(_CFG, 1, 0x80)), p.ErrorCode.BAD_VALUE),
+        (raw_frame(0x81, _CFG[:-1]), p.ErrorCode.BAD_LENGTH),
+        (raw_frame(0x03, struct.pack("<QHH", 0, 1, 1) + bytes(20)), None),
+        (raw_frame(0x03, struct.pack("<QHH", 0, 0, 1)), p.ErrorCode.BAD_VALUE),
+        (raw_frame(0x03, struct.pack("<QHH", 0, 1, 0) + bytes(20)), p.ErrorCode.BAD_VALUE),
+        (raw_frame(0x03, struct.pack("<QHH", 0, 51, 1) + bytes(40)), p.ErrorCode.BAD_VALUE),
+        (raw_frame(0x03, struct.pack("<QHH", 0, 2, 1) + bytes(20)), p.ErrorCode.BAD_LENGTH),
+        (raw_frame(0x03, b"\x00" * 11), p.ErrorCode.BAD_LENGTH),
+        (raw_frame(0x02, bytes(20)), None),
+        (raw_frame(0x02, b"\x03" + bytes(19)), p.ErrorCode.BAD_VALUE),  # tripped, no trip bit
+        (raw_frame(0x05, struct.pack("<IBBH", 1, 0x82, 7, 0)), None),
+        (raw_frame(0x05, struct.pack("<IBBH", 1, 0x82, 99, 0)), p.ErrorCode.BAD_VALUE),
+        (raw_frame(0x01, _hello_payload()), None),
+        (raw_frame(0x01, _hello_payload(fid=b"ab\x00c")), p.ErrorCode.BAD_VALUE),
+        (raw_frame(0x01, _hello_payload(fid=b"\xe9")), p.ErrorCode.BAD_VALUE),
+        (raw_frame(0x01, _hello_payload(rate=0)), p.ErrorCode.BAD_VALUE),
+        (raw_frame(0x01, _hello_payload(version=2)), p.ErrorCode.BAD_VALUE),  # header says 1
+    ],
+)
+def test_decode_errors_are_classified(raw: bytes, code: p.ErrorCode | None) -> None:
+    if code is None:  # the unmodified control case decodes
+        p.decode_frame(p.cobs_encode(raw))
+        return
+    with pytest.raises(p.ProtocolError) as err:
+        p.decode_frame(p.cobs_encode(raw))
+    assert err.value.code == code
+
+
+def test_hand_built_frame_matches_encoder() -> None:
+    payload = struct.pack("<IB", 41, 0x83)
+    assert p.encode_raw_frame(p.Ack(41, p.MsgType.STOP), 9) == raw_frame(0x04, payload, 9)
+
+
+def test_decode_frame_rejects_internal_delimiter_and_oversize() -> None:
+    wire = p.encode_frame(p.Start(), 1)
+    with pytest.raises(p.ProtocolError) as err:
+        p.decode_frame(wire + wire)
+    assert err.value.code == p.ErrorCode.BAD_FRAMING
+    with pytest.raises(p.ProtocolError) as err:
+        p.decode_frame(b"\x01" * (p.MAX_ENCODED_FRAME_LEN + 1))
+    assert err.value.code == p.ErrorCode.BAD_FRAMING
+
+
+def test_hello_of_other_version_is_parsed_and_check_hello_reports_it() -> None:
+    v1 = p.Hello(1, "fw-a", p.Capability.DAC, 10_000)
+    p.check_hello(v1)
+    p.check_hello(v1, require=p.Capability.DAC)
+    with pytest.raises(p.ProtocolError) as err:
+        p.check_hello(v1, require=p.Capability.DAC | p.Capability.PR)
+    assert err.value.code == p.ErrorCode.BAD_VALUE and "PR" in str(err.value)
+
+    # A future DSP: version 2 header, the frozen 41 bytes and then fields v1 does not know.
+    future_payload = b"\x02" + v1.payload()[1:] + b"\xaa" * 16
+    _, hello = p.decode_frame(p.cobs_encode(raw_frame(0x01, future_payload, 0, version=2)))
+    assert isinstance(hello, p.Hello)
+    assert hello.protocol_version == 2 and hello.firmware_id == "fw-a"
+    with pytest.raises(p.ProtocolError) as err:
+        p.check_hello(hello)
+    assert err.value.code == p.ErrorCode.BAD_VERSION
+    assert "version 2" in str(err.value) and "version 1" in str(err.value)
+
+    # The same from encode_frame (a HELLO carries its own version in the header).
+    old = p.Hello(3, "fw-b", p.Capability.NONE, 10_000)
+    assert p.encode_raw_frame(old, 0)[0] == 3
+    assert p.decode_frame(p.encode_frame(old, 0))[1] == old
+    # A v1 HELLO must be exactly 41 bytes.
+    with pytest.raises(p.ProtocolError) as err:
+        p.decode_frame(p.cobs_encode(raw_frame(0x01, v1.payload() + b"\x00", 0)))
+    assert err.value.code == p.ErrorCode.BAD_LENGTH
+
+
+# ---------------------------------------------------------------------------------------------
+# Robustness
+# ---------------------------------------------------------------------------------------------
+
+
+@SETTINGS
+@given(st.lists(st.binary(max_size=1500), max_size=5))
+def test_random_bytes_never_raise_only_counters_change(chunks: list[bytes]) -> None:
+    dec = p.FrameDecoder()
+    for chunk in chunks:
+        assert dec.feed(chunk) == []
+        assert dec.pending <= dec.max_frame_len
+    data = b"".join(chunks)
+    assert dec.frames_ok == 0
+    assert dec.bytes_discarded + dec.pending == len(data) - data.count(0)
+    assert dec.resyncs == 0 and dec.sequence_gaps == 0
+    if dec.bytes_discarded:
+        assert dec.errors >= 1 and dec.last_error is not None
+
+
+@SETTINGS
+@given(msg=messages, seq=u32, data=st.data())
+def test_truncated_frames_raise_protocol_error(
+    msg: p.Message, seq: int, data: st.DataObject
+) -> None:
+    enc = p.encode_frame(msg, seq)[:-1]
+    cut = data.draw(st.integers(0, len(enc) - 1))
+    with pytest.raises(p.ProtocolError):
+        p.decode_frame(enc[:cut])
+    with pytest.raises(p.ProtocolError):
+        p.decode_frame(enc[cut + 1 :] if cut + 1 < len(enc) else b"")
+
+
+@SETTINGS
+@given(a=messages, b=messages, sa=u32, sb=u32, data=st.data())
+def test_spliced_frames_raise_only_protocol_error(
+    a: p.Message, b: p.Message, sa: int, sb: int, data: st.DataObject
+) -> None:
+    wa, wb = p.encode_frame(a, sa), p.encode_frame(b, sb)
+    i = data.draw(st.integers(0, len(wa)))
+    j = data.draw(st.integers(0, len(wb)))
+    spliced = wa[:i] + wb[j:]
+    try:
+        got = p.decode_frame(spliced)
+    except p.ProtocolError:
+        return
+    assert got in ((sa, a), (sb, b))
+
+
+@SETTINGS
+@given(garbage=st.binary(max_size=3000), msg=messages, seq=u32)
+def test_sync_after_garbage_and_delimiter(garbage: bytes, msg: p.Message, seq: int) -> None:
+    dec = p.FrameDecoder()
+    assert dec.feed(garbage + b"\x00" + p.encode_frame(msg, seq)) == [(seq, msg)]
+    assert dec.frames_ok == 1
+    discarded = len(garbage) - garbage.count(0)
+    assert dec.bytes_discarded == discarded
+    assert dec.resyncs == (1 if discarded else 0)
+
+
+@SETTINGS
+@given(garbage=st.binary(max_size=3000), m1=messages, m2=messages)
+def test_sync_returns_within_one_frame(garbage: bytes, m1: p.Message, m2: p.Message) -> None:
+    # No delimiter after the garbage: at worst the first frame is lost, never the second.
+    out = p.FrameDecoder().feed(garbage + p.encode_frame(m1, 1) + p.encode_frame(m2, 2))
+    assert out[-1] == (2, m2)
+    assert out in ([(2, m2)], [(1, m1), (2, m2)])
+    if not garbage or garbage.endswith(b"\x00"):
+        assert out == [(1, m1), (2, m2)]
+
+
+def test_oversized_garbage_is_dropped_with_bounded_memory() -> None:
+    dec = p.FrameDecoder()
+    frame = p.encode_frame(p.Status(p.State.IDLE), 4)
+    for _ in range(20):
+        assert dec.feed(b"\x55" * 500) == []
+        assert dec.pending <= p.MAX_ENCODED_FRAME_LEN
+    assert dec.feed(b"\x00" + frame) == [(4, p.Status(p.State.IDLE))]
+    assert dec.framing_errors == 1
+    assert dec.bytes_discarded == 10_000
+    assert dec.resyncs == 1
+
+
+def test_empty_frames_are_idle_fill() -> None:
+    dec = p.FrameDecoder()
+    assert dec.feed(b"\x00\x00\x00" + p.encode_frame(p.Stop(), 0) + b"\x00\x00") == [(0, p.Stop())]
+    assert dec.counters() == {**dict.fromkeys(dec.counters(), 0), "frames_ok": 1}
+
+
+def _corrupt(wire: bytes, pos: int, xor: int) -> bytes:
+    return wire[:pos] + bytes((wire[pos] ^ xor,)) + wire[pos + 1 :]
+
+
+@SETTINGS
+@given(msg=messages, seq=u32, data=st.data())
+def test_single_byte_corruption_is_detected(msg: p.Message, seq: int, data: st.DataObject) -> None:
+    wire = p.encode_frame(msg, seq)
+    pos = data.draw(st.integers(0, len(wire) - 1))
+    xor = data.draw(st.integers(1, 255))
+    dec = p.FrameDecoder()
+    assert dec.feed(_corrupt(wire, pos, xor) + b"\x00") == []
+    assert dec.crc_errors + dec.framing_errors + dec.value_errors + dec.version_errors >= 1
+
+
+@pytest.mark.parametrize(
+    "msg", [p.Start(), p.Heartbeat(p.HeartbeatFlags.REQUEST_STATUS), p.Ack(1, 0x82)], ids=repr
+)
+def test_every_single_byte_corruption_is_detected_exhaustively(msg: p.Message) -> None:
+    wire = p.encode_frame(msg, 0x01020304)
+    raw = p.encode_raw_frame(msg, 0x01020304)
+    for pos in range(len(raw)):  # CRC-32 catches every error burst <= 32 bits
+        for xor in range(1, 256):
+            with pytest.raises(p.ProtocolError):
+                p.decode_raw_frame(_corrupt(raw, pos, xor))
+    dec = p.FrameDecoder()
+    for pos in range(len(wire)):
+        for xor in range(1, 256):
+            assert dec.feed(_corrupt(wire, pos, xor) + b"\x00") == []
+    assert dec.frames_ok == 0
+    assert dec.errors >= len(wire) * 255
+
+
+# ---------------------------------------------------------------------------------------------
+# Sequence numbers and chunking
+# ---------------------------------------------------------------------------------------------
+
+
+def test_sequence_gaps_per_direction_with_wrap_and_hello_reset() -> None:
+    status = p.Status(p.State.IDLE)
+    beat = p.Heartbeat()
+    hello = p.Hello(1, "fw", p.Capability.NONE, 10_000)
+    stream: list[tuple[p.Message, int]] = [
+        (status, 0),
+        (beat, 100),
+        (status, 1),
+        (beat, 101),
+        (status, 2),
+        (status, 5),  # gap 1 (dsp->host)
+        (beat, 102),
+        (status, 0xFFFF_FFFF),  # gap 2
+        (status, 0),  # wrap: no gap
+        (beat, 0),  # gap (host->dsp)
+        (hello, 0),  # DSP rebooted: no gap, restarts the count
+        (status, 1),
+        (status, 1),  # repeated seq: gap 3
+    ]
+    dec = p.FrameDecoder()
+    out = dec.feed(b"".join(p.encode_frame(m, s) for m, s in stream))
+    assert [(s, m) for m, s in stream] == out
+    assert dec.gaps_by_direction == {p.Direction.DSP_TO_HOST: 3, p.Direction.HOST_TO_DSP: 1}
+    assert dec.sequence_gaps == 4
+    assert p.next_seq(0xFFFF_FFFF) == 0
+
+
+@SETTINGS
+@given(st.lists(u32, min_size=1, max_size=30))
+def test_sequence_gap_count_property(seqs: list[int]) -> None:
+    dec = p.FrameDecoder()
+    dec.feed(b"".join(p.encode_frame(p.Stop(), s) for s in seqs))
+    expected = sum(1 for a, b in itertools.pairwise(seqs) if b != (a + 1) % 2**32)
+    assert dec.gaps_by_direction[p.Direction.HOST_TO_DSP] == expected
+    assert dec.gaps_by_direction[p.Direction.DSP_TO_HOST] == 0
+
+
+stream_items = st.lists(
+    st.one_of(
+        st.builds(p.encode_frame, messages, u32),
+        st.binary(max_size=200),
+    ),
+    max_size=8,
+)
+
+
+@SETTINGS
+@given(items=stream_items, data=st.data())
+def test_chunk_splits_give_the_same_frames(items: list[bytes], data: st.DataObject) -> None:
+    stream = b"".join(items)
+    whole = p.FrameDecoder()
+    expected = whole.feed(stream)
+    cuts = sorted(data.draw(st.lists(st.integers(0, len(stream)), max_size=20)))
+    split = p.FrameDecoder()
+    got: list[tuple[int, p.Message]] = []
+    for a, b in zip([0, *cuts], [*cuts, len(stream)], strict=True):
+        got += split.feed(stream[a:b])
+    assert got == expected
+    assert split.counters() == whole.counters()
+    assert split.pending == whole.pending
+
+
+@SETTINGS
+@given(items=stream_items)
+def test_byte_by_byte_feed_gives_the_same_frames(items: list[bytes]) -> None:
+    stream = b"".join(items)
+    assume(len(stream) < 3000)
+    whole = p.FrameDecoder()
+    expected = whole.feed(stream)
+    single = p.FrameDecoder()
+    got = [f for i in range(len(stream)) for f in single.feed(stream[i : i + 1])]
+    assert got == expected
+    assert single.counters() == whole.counters()
+
+
+# ---------------------------------------------------------------------------------------------
+# Bandwidth arithmetic and the document
+# ---------------------------------------------------------------------------------------------
+
+
+def test_bandwidth_arithmetic() -> None:
+    assert p.samples_per_page(1) == 50
+    assert p.samples_per_page(25) == 20  # 400 S/s: a page per 50 ms
+    assert p.dsp_to_host_bytes_per_s(1) == pytest.approx(200 * 1030 + 10 * 34)
+    assert p.link_utilisation(3_000_000, 1) == pytest.approx(206_340 / 300_000)
+    assert p.link_utilisation(2_000_000, 1) > 1.0  # full rate does not fit 2 Mbaud
+    assert {b: p.min_decimation(b) for b in (115_200, 460_800, 921_600, 2_000_000, 3_000_000)} == {
+        115_200: 25,
+        460_800: 8,
+        921_600: 4,
+        2_000_000: 2,
+        3_000_000: 1,
+    }
+
+
+def _normalised_doc() -> str:
+    return re.sub(r"\s+", " ", DOC.read_text(encoding="utf-8").lower())
+
+
+DOC_VECTORS: list[tuple[p.Message, int]] = [
+    (p.Start(), 1),
+    (p.Heartbeat(p.HeartbeatFlags.REQUEST_STATUS), 2),
+    (p.Ack(1, p.MsgType.START), 1),
+    (
+        p.Configure(
+            p.ControllerCode.DAC,
+            50.0,
+            100e-6,
+            kp=5e4,
+            ki=5e6,
+            kpb=5e4,
+            kib=5e6,
+            ramp_s=0.5,
+            travel_limit_m=1e-3,
+            voltage_limit_v=42.0,
+            heartbeat_timeout_ms=500,
+        ),
+        0,
+    ),
+    (
+        p.Samples.from_arrays(
+            100,
+            1,
+            position_counts=[200, -3],
+            voltage_v=[1.5, -2.0],
+            friction_n=[0.25, -0.25],
+            normal_force_n=[6.0, 6.0],
+            amplitude_m=[1e-4, 1e-4],
+        ),
+        3,
+    ),
+]
+
+
+@pytest.mark.parametrize(("msg", "seq"), DOC_VECTORS, ids=lambda v: type(v).__name__)
+def test_document_test_vectors_match_the_encoder(msg: p.Message, seq: int) -> None:
+    doc = _normalised_doc()
+    for blob in (p.encode_raw_frame(msg, seq), p.encode_frame(msg, seq)):
+        assert " ".join(f"{b:02x}" for b in blob) in doc
+
+
+def test_document_states_the_constants() -> None:
+    doc = _normalised_doc()
+    for text in ("0x04c11db7", "0xffffffff", "0xcbf43926", "0x2144df1c", "protocol_version"):
+        assert text in doc
+    for t in p.MsgType:
+        assert f"0x{t.value:02x}" in doc and t.name.lower() in doc
+    for e in p.ErrorCode:
+        assert e.name.lower() in doc
