@@ -1,0 +1,304 @@
+"""Scar result of a lubricity test: MWSD, humidity correction (WS1.4) and spec verdicts.
+
+Pure functions, no I/O. Lengths are µm, pressures kPa, temperatures °C, humidity %.
+
+* MWSD = (x + y) / 2, the mean of the two scar axes.
+* AVP = RH / 100 × p_sat(T_air), with RH and T_air the mean of the start and end readings.
+* WS1.4 = MWSD + HCF × (1.4 − AVP) (1997/2006-era ISO 12156-1, CEC F-06-A); HCF is about
+  60 µm/kPa but unconfirmed, so it is a parameter (and a recipe field).
+
+The result is read against EN 590 (≤ 460 µm), ASTM D975 (≤ 520 µm) and the Worldwide Fuel
+Charter (≤ 400 µm) together with the method's reproducibility R: a result within R of a
+limit is flagged, because the method cannot tell it apart from the limit.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal, Self
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from server.recipes import Recipe
+
+__all__ = [
+    "SPEC_LIMITS",
+    "STANDARD_AVP_KPA",
+    "VAPOUR_PRESSURE_FORMULA",
+    "ResultRecord",
+    "ScarInput",
+    "SpecLimit",
+    "Verdict",
+    "absolute_vapour_pressure_kpa",
+    "compute_result",
+    "mwsd_um",
+    "saturation_vapour_pressure_kpa",
+    "verdicts",
+    "ws14_um",
+]
+
+#: Standard absolute vapour pressure the WS1.4 result is corrected to, kPa.
+STANDARD_AVP_KPA = 1.4
+
+#: Name of the saturation vapour pressure formula used (stored with every result).
+VAPOUR_PRESSURE_FORMULA = (
+    "Buck (1981, 1996 coefficients), over water: "
+    "0.61121 exp((18.678 - T/234.5) (T/(257.14 + T))) kPa, T in °C"
+)
+
+
+class SpecLimit(BaseModel):
+    """A fuel specification's upper limit on the wear scar, µm (result ≤ limit passes)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    name: str
+    limit_um: float = Field(..., gt=0)
+
+
+#: Specification limits on the scar (standards.md, [C]).
+SPEC_LIMITS: tuple[SpecLimit, ...] = (
+    SpecLimit(name="EN 590", limit_um=460.0),
+    SpecLimit(name="ASTM D975", limit_um=520.0),
+    SpecLimit(name="Worldwide Fuel Charter", limit_um=400.0),
+)
+
+
+class ScarInput(BaseModel):
+    """What the operator measures after a test.
+
+    Air temperature is given either as a mean (``air_temperature_c``) or as start and end
+    readings (both); relative humidity as start and end readings.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    scar_x_um: float = Field(..., gt=0, lt=2000, description="scar axis across the stroke, µm")
+    scar_y_um: float = Field(..., gt=0, lt=2000, description="scar axis along the stroke, µm")
+    air_temperature_c: float | None = Field(
+        default=None, ge=-20, le=50, description="mean lab air temperature, °C"
+    )
+    air_temperature_start_c: float | None = Field(
+        default=None, ge=-20, le=50, description="lab air temperature at the start, °C"
+    )
+    air_temperature_end_c: float | None = Field(
+        default=None, ge=-20, le=50, description="lab air temperature at the end, °C"
+    )
+    relative_humidity_start_pct: float = Field(..., ge=0, le=100, description="lab RH, %")
+    relative_humidity_end_pct: float = Field(..., ge=0, le=100, description="lab RH, %")
+    fluid_temperature_c: float | None = Field(
+        default=None, ge=-20, le=150, description="bath temperature recorded for the test, °C"
+    )
+
+    @model_validator(mode="after")
+    def _one_air_temperature_form(self) -> Self:
+        start, end = self.air_temperature_start_c, self.air_temperature_end_c
+        if self.air_temperature_c is not None:
+            if start is not None or end is not None:
+                raise ValueError(
+                    "give either air_temperature_c or air_temperature_start_c and "
+                    "air_temperature_end_c, not both"
+                )
+        elif start is None or end is None:
+            raise ValueError(
+                "air temperature missing: give air_temperature_c, or both "
+                "air_temperature_start_c and air_temperature_end_c"
+            )
+        return self
+
+    @property
+    def air_temperature_mean_c(self) -> float:
+        """Mean lab air temperature, °C."""
+        if self.air_temperature_c is not None:
+            return self.air_temperature_c
+        assert self.air_temperature_start_c is not None
+        assert self.air_temperature_end_c is not None
+        return (self.air_temperature_start_c + self.air_temperature_end_c) / 2.0
+
+    @property
+    def relative_humidity_mean_pct(self) -> float:
+        """Mean lab relative humidity, %."""
+        return (self.relative_humidity_start_pct + self.relative_humidity_end_pct) / 2.0
+
+
+def mwsd_um(x_um: float, y_um: float) -> float:
+    """Mean wear scar diameter, µm: (x + y) / 2 of the two scar axes in µm."""
+    return (x_um + y_um) / 2.0
+
+
+def saturation_vapour_pressure_kpa(t_c: float) -> float:
+    """Saturation vapour pressure over liquid water, kPa, at air temperature ``t_c`` °C.
+
+    Arden Buck equation (Buck 1981, J. Appl. Meteor. 20, 1527; coefficients as revised in
+    the Buck Research CR-1A manual, 1996)::
+
+        p_sat = 0.61121 * exp((18.678 - T / 234.5) * (T / (257.14 + T)))   [kPa, T in °C]
+
+    Example: 25 °C -> 3.1685 kPa.
+    """
+    return 0.61121 * math.exp((18.678 - t_c / 234.5) * (t_c / (257.14 + t_c)))
+
+
+def absolute_vapour_pressure_kpa(rh_pct: float, t_c: float) -> float:
+    """Absolute vapour pressure of the lab air, kPa: RH/100 × p_sat(T).
+
+    ``rh_pct`` (%) and ``t_c`` (°C) are the means of the start and end readings.
+    """
+    if not 0.0 <= rh_pct <= 100.0:
+        raise ValueError(f"relative humidity {rh_pct} % is outside 0-100 %")
+    return rh_pct / 100.0 * saturation_vapour_pressure_kpa(t_c)
+
+
+def ws14_um(mwsd: float, avp: float, hcf_um_per_kpa: float = 60.0) -> float:
+    """Humidity-corrected scar WS1.4, µm: MWSD + HCF × (1.4 − AVP).
+
+    ``mwsd`` in µm, ``avp`` in kPa, ``hcf_um_per_kpa`` the humidity correction factor in
+    µm/kPa (about 60, unconfirmed).
+    """
+    return mwsd + hcf_um_per_kpa * (STANDARD_AVP_KPA - avp)
+
+
+class Verdict(BaseModel):
+    """A result read against one specification limit.
+
+    ``within_reproducibility`` is True when |result − limit| ≤ R, None when the recipe gives
+    no reproducibility.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    spec: str
+    limit_um: float
+    result_um: float
+    result_basis: Literal["ws1.4", "mwsd"]
+    passes: bool
+    margin_um: float = Field(..., description="limit − result, µm (negative: fails)")
+    reproducibility_um: float | None
+    within_reproducibility: bool | None
+    text: str
+
+
+def _verdict(
+    spec: SpecLimit,
+    result_um: float,
+    basis: Literal["ws1.4", "mwsd"],
+    reproducibility_um: float | None,
+) -> Verdict:
+    passes = result_um <= spec.limit_um
+    margin = spec.limit_um - result_um
+    label = "WS1.4" if basis == "ws1.4" else "MWSD"
+    head = (
+        f"{label} {result_um:.1f} µm {'passes' if passes else 'fails'} "
+        f"{spec.name} ({spec.limit_um:.0f} µm)"
+    )
+    within: bool | None
+    if reproducibility_um is None:
+        within = None
+        text = f"{head}; the method's reproducibility is not known, so the margin is not judged"
+    else:
+        within = abs(margin) <= reproducibility_um
+        r_txt = f"the method's reproducibility ({reproducibility_um:.0f} µm)"
+        if within:
+            text = f"{head} but lies within {r_txt} of the limit"
+        else:
+            text = f"{head} by {abs(margin):.1f} µm, more than {r_txt}"
+    return Verdict(
+        spec=spec.name,
+        limit_um=spec.limit_um,
+        result_um=result_um,
+        result_basis=basis,
+        passes=passes,
+        margin_um=margin,
+        reproducibility_um=reproducibility_um,
+        within_reproducibility=within,
+        text=text,
+    )
+
+
+def verdicts(
+    result_um: float,
+    reproducibility_um: float | None,
+    basis: Literal["ws1.4", "mwsd"] = "mwsd",
+    limits: tuple[SpecLimit, ...] = SPEC_LIMITS,
+) -> list[Verdict]:
+    """Read ``result_um`` (µm) against each limit, with reproducibility R (µm) if known."""
+    return [_verdict(spec, result_um, basis, reproducibility_um) for spec in limits]
+
+
+class ResultRecord(BaseModel):
+    """Everything derived from a scar measurement under a recipe; JSON-storable.
+
+    Raw inputs, mean RH and air temperature and AVP are kept with every result, whether or
+    not the recipe applies the humidity correction.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    recipe_name: str
+    recipe_edition: str
+    inputs: ScarInput
+    mwsd_um: float
+    air_temperature_mean_c: float
+    relative_humidity_mean_pct: float
+    saturation_vapour_pressure_kpa: float
+    avp_kpa: float
+    vapour_pressure_formula: str = VAPOUR_PRESSURE_FORMULA
+    humidity_correction: Literal["ws1.4", "none"]
+    hcf_um_per_kpa: float | None = Field(..., description="HCF used, µm/kPa (None: no WS1.4)")
+    ws14_um: float | None = Field(..., description="None when the recipe asks for no correction")
+    result_um: float = Field(..., description="the value judged: WS1.4 or MWSD, µm")
+    result_basis: Literal["ws1.4", "mwsd"]
+    reproducibility_um: float | None
+    verdicts: list[Verdict]
+    warnings: list[str] = Field(default_factory=list)
+
+
+def compute_result(scar: ScarInput, recipe: Recipe) -> ResultRecord:
+    """MWSD, AVP, WS1.4 (if the recipe's humidity_correction is 'ws1.4') and verdicts."""
+    mwsd = mwsd_um(scar.scar_x_um, scar.scar_y_um)
+    t_air = scar.air_temperature_mean_c
+    rh = scar.relative_humidity_mean_pct
+    p_sat = saturation_vapour_pressure_kpa(t_air)
+    avp = absolute_vapour_pressure_kpa(rh, t_air)
+    ws14: float | None = None
+    basis: Literal["ws1.4", "mwsd"] = "mwsd"
+    if recipe.humidity_correction == "ws1.4":
+        ws14 = ws14_um(mwsd, avp, recipe.hcf_um_per_kpa)
+        basis = "ws1.4"
+    result = ws14 if ws14 is not None else mwsd
+
+    warnings: list[str] = []
+    if recipe.min_lab_rh_pct is not None and rh < recipe.min_lab_rh_pct:
+        warnings.append(
+            f"mean lab RH {rh:.1f} % is below the {recipe.min_lab_rh_pct:.0f} % that "
+            f"{recipe.standard} asks for"
+        )
+    if scar.fluid_temperature_c is not None:
+        bands = {c.band("fluid_temperature_c") for c in recipe.conditions} - {None}
+        for low, high in sorted(b for b in bands if b is not None):
+            if not low <= scar.fluid_temperature_c <= high:
+                warnings.append(
+                    f"fluid temperature {scar.fluid_temperature_c:g} °C is outside the "
+                    f"recipe's band {low:g}-{high:g} °C"
+                )
+    if recipe.reproducibility_um is None:
+        warnings.append("the recipe gives no reproducibility; verdict margins are not judged")
+
+    return ResultRecord(
+        recipe_name=recipe.name,
+        recipe_edition=recipe.edition,
+        inputs=scar,
+        mwsd_um=mwsd,
+        air_temperature_mean_c=t_air,
+        relative_humidity_mean_pct=rh,
+        saturation_vapour_pressure_kpa=p_sat,
+        avp_kpa=avp,
+        humidity_correction=recipe.humidity_correction,
+        hcf_um_per_kpa=recipe.hcf_um_per_kpa if ws14 is not None else None,
+        ws14_um=ws14,
+        result_um=result,
+        result_basis=basis,
+        reproducibility_um=recipe.reproducibility_um,
+        verdicts=verdicts(result, recipe.reproducibility_um, basis),
+        warnings=warnings,
+    )
