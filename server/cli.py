@@ -87,9 +87,65 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _speed(text: str) -> float | None:
+    if text == "max":
+        return None
+    try:
+        value = float(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"speed must be a number or 'max', got {text!r}") from exc
+    if value <= 0:
+        raise argparse.ArgumentTypeError("speed must be positive")
+    return value
+
+
+_UNSET = object()
+
+
+def _add_serve(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("serve", help="run the server (dashboard, REST, websocket)")
+    p.add_argument("--host", default=_UNSET, help="bind address (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=_UNSET, help="TCP port (default 8000)")
+    p.add_argument("--rig", choices=["sim", "serial"], default=_UNSET)
+    p.add_argument("--speed", type=_speed, default=_UNSET, help="sim only: x real time, or 'max'")
+    p.add_argument("--data-dir", type=Path, default=_UNSET)
+    p.add_argument("--rig-id", default=_UNSET)
+    p.add_argument("--port-url", default=_UNSET, help="serial rig: device, pty or socket:// URL")
+    p.add_argument(
+        "--no-auth",
+        action="store_const",
+        const=True,
+        default=_UNSET,
+        help="no access control (loopback addresses only)",
+    )
+    p.add_argument("--log-level", default="info")
+
+
 def _cmd_serve(args: argparse.Namespace) -> int:
-    print("hfrr serve: not built yet (see the rig service issue)", file=sys.stderr)
-    return 1
+    import logging
+
+    import uvicorn
+
+    from server.app import check_settings, create_app
+    from server.config import Settings
+
+    overrides = {
+        k: getattr(args, k)
+        for k in ("host", "port", "rig", "speed", "data_dir", "rig_id", "port_url", "no_auth")
+        if getattr(args, k) is not _UNSET
+    }
+    try:
+        settings = Settings(**overrides)
+        check_settings(settings)
+    except (ValidationError, ValueError) as exc:
+        print(f"hfrr serve: {exc}", file=sys.stderr)
+        return 2
+    logging.basicConfig(
+        level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s"
+    )
+    app = create_app(settings)
+    uvicorn.run(app, host=settings.host, port=settings.port, log_level=args.log_level)
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -101,7 +157,7 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument(
         "--report", type=Path, default=Path("docs/validation.md"), help="markdown report path"
     )
-    sub.add_parser("serve", help="run the server")
+    _add_serve(sub)
     return parser
 
 

@@ -63,7 +63,7 @@ def quantise(x: float, step: float) -> float:
     return math.floor(x / step + 0.5) * step
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def run_block(
     n: int,
     k0: int,

@@ -65,7 +65,14 @@ class Simulation:
         self.pp = plant_vector(self.plant, self.split)
         self.xs = np.zeros(X_SIZE)
         self.k = 0
-        worst = max(1.0, self.friction_levels(0.0)[0], self._worst_load_factor())
+        self.scenario_t0_s = 0.0
+        self.nsub = 1
+        self.nfine = 1
+        self.refresh_substeps()
+
+    def refresh_substeps(self) -> None:
+        """Re-choose the RK4 sub-steps for the worst friction level the scenario reaches."""
+        worst = max(1.0, self.friction_levels(self.t)[0], self._worst_load_factor())
         self.nsub = choose_substeps(self.pp, self.rig, friction_scale=worst)
         self.nfine = max(self.nsub, self.rig.fine_substeps)
 
@@ -81,9 +88,13 @@ class Simulation:
         return self.k * self.rig.control_period_s
 
     def friction_levels(self, t_s: float) -> tuple[float, float, float]:
-        """(lam, contact part of the bristle force, normal force N) at time ``t_s``."""
-        fn = self.scenario.normal_force_n(t_s, self.normal_force_n)
-        level = self.split.contact_scale(fn) * self.scenario.friction_factor(t_s)
+        """(lam, contact part of the bristle force, normal force N) at time ``t_s``.
+
+        Scenario profiles run on the time since ``scenario_t0_s`` (the test start).
+        """
+        ts = t_s - self.scenario_t0_s
+        fn = self.scenario.normal_force_n(ts, self.normal_force_n)
+        level = self.split.contact_scale(fn) * self.scenario.friction_factor(ts)
         lam = load_factor(self.pp, level)
         g = float(self.pp[PP_SHARE])
         return lam, (g * level / lam if lam > 0 else 0.0), fn

@@ -1,0 +1,60 @@
+"""Log in with a token (cookie for browsers), log out, who am I."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Depends, HTTPException, Query, Response, status
+from fastapi.responses import RedirectResponse
+from pydantic import BaseModel, Field
+
+from server.api.deps import StateDep, get_principal
+from server.auth import COOKIE_MAX_AGE_S, COOKIE_NAME, Principal, Role
+
+router = APIRouter(tags=["auth"])
+
+
+class Login(BaseModel):
+    token: str = Field(min_length=1, max_length=200)
+
+
+def _set_cookie(resp: Response, st: StateDep, role: Role) -> None:
+    resp.set_cookie(
+        COOKIE_NAME,
+        st.auth.make_cookie(role),
+        max_age=COOKIE_MAX_AGE_S,
+        httponly=True,
+        samesite="strict",
+        secure=False,
+        path="/",
+    )
+
+
+@router.post("/api/login", summary="Exchange a token for an HttpOnly session cookie")
+async def login(body: Login, st: StateDep, response: Response) -> dict[str, Any]:
+    p = st.auth.from_token(body.token)
+    if p.role is Role.NONE:
+        raise HTTPException(status.HTTP_401_UNAUTHORIZED, "unknown token")
+    _set_cookie(response, st, p.role)
+    return {"role": p.role.name.lower()}
+
+
+@router.get("/login", summary="Open the printed URL: sets the cookie and goes to the dashboard")
+async def login_link(st: StateDep, token: Annotated[str, Query(max_length=200)]) -> Response:
+    p = st.auth.from_token(token)
+    if p.role is Role.NONE:
+        raise HTTPException(status.HTTP_401_UNAUTHORIZED, "unknown token")
+    resp = RedirectResponse("/", status_code=status.HTTP_303_SEE_OTHER)
+    _set_cookie(resp, st, p.role)
+    return resp
+
+
+@router.post("/api/logout", summary="Forget the session cookie")
+async def logout(response: Response) -> dict[str, str]:
+    response.delete_cookie(COOKIE_NAME, path="/")
+    return {"role": "none"}
+
+
+@router.get("/api/whoami", summary="The caller's role (no token needed)")
+async def whoami(st: StateDep, p: Annotated[Principal, Depends(get_principal)]) -> dict[str, Any]:
+    return {"role": p.role.name.lower(), "auth": st.auth.enabled}

@@ -1,0 +1,197 @@
+"""FastAPI app factory: the lifespan owns the rig worker; routes are thin."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import ipaddress
+import logging
+import sys
+import time
+from collections.abc import AsyncIterator, Awaitable, Callable
+from pathlib import Path
+from typing import Any
+
+from fastapi import FastAPI, Request, Response
+from fastapi.responses import JSONResponse
+from pydantic import BaseModel
+
+from server import __version__
+from server.api.deps import AppState
+from server.api.routes import auth as auth_routes
+from server.api.routes import rig as rig_routes
+from server.api.ws import router as ws_router
+from server.auth import Authenticator, load_tokens, origin_allowed
+from server.config import Settings
+from server.devices.rig import Rig
+from server.hub import Hub
+from server.messages import Heartbeat
+from server.runs.manager import RigService, RunRecorder
+
+log = logging.getLogger("hfrr.app")
+
+SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+WEB_DIR = Path(__file__).resolve().parent.parent / "web"
+
+
+def is_loopback(host: str) -> bool:
+    if host in ("localhost", "ip6-localhost"):
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def check_settings(settings: Settings) -> None:
+    """Refuse unsafe combinations before anything starts."""
+    if settings.no_auth and not is_loopback(settings.host):
+        raise ValueError(
+            f"--no-auth is only allowed on a loopback address; refusing to serve an "
+            f"unauthenticated rig on {settings.host!r}"
+        )
+
+
+def make_rig(settings: Settings) -> Rig:
+    """The rig the settings ask for."""
+    if settings.rig == "sim":
+        from server.devices.sim_rig import SimulatedRig
+
+        return SimulatedRig(rig_id=settings.rig_id, speed=settings.speed)
+    from server.devices.serial_dsp import SerialDspRig
+
+    if not settings.port_url:
+        raise ValueError("the serial rig needs --port-url (device path, pty or socket:// URL)")
+    return SerialDspRig(settings.port_url, rig_id=settings.rig_id)
+
+
+def create_app(
+    settings: Settings | None = None,
+    *,
+    rig: Rig | None = None,
+    recorder_factory: Callable[[Settings], RunRecorder] | None = None,
+) -> FastAPI:
+    """Build the app. The rig worker starts in the lifespan and stops with it."""
+    settings = settings or Settings()
+    check_settings(settings)
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        settings.data_dir.mkdir(parents=True, exist_ok=True)
+        tokens = None
+        if not settings.no_auth:
+            tokens = load_tokens(settings.data_dir, settings.operator_token, settings.viewer_token)
+        auth = Authenticator(tokens, enabled=not settings.no_auth)
+        hub = Hub()
+        loop = asyncio.get_running_loop()
+
+        def publish(msg: BaseModel) -> None:
+            text = msg.model_dump_json(exclude={"seq"})
+            kind = str(getattr(msg, "type", "msg"))
+            with contextlib.suppress(RuntimeError):  # loop closing at shutdown
+                loop.call_soon_threadsafe(hub.offer_all, kind, text)
+
+        the_rig = rig or make_rig(settings)
+        extras: dict[str, Any] = {}
+        recorder = recorder_factory(settings) if recorder_factory else _default_recorder(settings)
+        extras["recorder"] = recorder
+        service = RigService(
+            the_rig,
+            publish,
+            rig_id=settings.rig_id,
+            recorder=recorder,
+            bus_voltage_v=settings.bus_voltage_v,
+        )
+        service.start_worker()
+        app.state.hfrr = AppState(settings, auth, hub, service, extras)
+        beat = asyncio.create_task(_heartbeats(service, hub, publish))
+        _announce(settings, tokens.operator if tokens else None)
+        try:
+            yield
+        finally:
+            beat.cancel()
+            with contextlib.suppress(BaseException):
+                await beat
+            await asyncio.to_thread(service.shutdown)
+            close = getattr(recorder, "close", None)
+            if callable(close):
+                await asyncio.to_thread(close)
+
+    app = FastAPI(
+        title="HFRR Dashboard",
+        version=__version__,
+        description="Control, live telemetry and run log of a High Frequency Reciprocating Rig.",
+        lifespan=lifespan,
+    )
+
+    @app.middleware("http")
+    async def check_origin(
+        request: Request, call_next: Callable[[Request], Awaitable[Response]]
+    ) -> Response:
+        if request.method not in SAFE_METHODS and not origin_allowed(
+            request.headers.get("origin"),
+            request.headers.get("host"),
+            request.url.scheme,
+            settings.allowed_origins,
+        ):
+            return JSONResponse({"detail": "foreign Origin refused"}, status_code=403)
+        return await call_next(request)
+
+    @app.get("/healthz", tags=["health"], summary="Liveness (no token needed)")
+    async def healthz(request: Request) -> dict[str, Any]:
+        st: AppState = request.app.state.hfrr
+        return {"status": "ok", "worker_alive": st.service.worker_alive, "version": __version__}
+
+    app.include_router(auth_routes.router)
+    app.include_router(rig_routes.router)
+    app.include_router(ws_router)
+    _mount_extra_routes(app)
+    return app
+
+
+def _mount_extra_routes(app: FastAPI) -> None:
+    """Routers of later parts (run log, queue, web UI) when they are present."""
+    import importlib
+
+    for name in ("server.api.routes.runs", "server.api.routes.queue", "server.api.web"):
+        try:
+            mod = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name != name:
+                raise
+            continue
+        mod.include(app)
+
+
+def _default_recorder(settings: Settings) -> RunRecorder:
+    try:
+        from server.storage.recorder import make_recorder
+    except ModuleNotFoundError:
+        from server.runs.manager import NullRecorder
+
+        return NullRecorder()
+    return make_recorder(settings)
+
+
+async def _heartbeats(
+    service: RigService, hub: Hub, publish: Callable[[BaseModel], None], every_s: float = 1.0
+) -> None:
+    while True:
+        await asyncio.sleep(every_s)
+        health = service.rig.health().model_dump()
+        health["worker_alive"] = service.worker_alive
+        publish(Heartbeat(time=time.time(), health=health, dropped_pages=hub.dropped_pages))
+
+
+def _announce(settings: Settings, operator_token: str | None) -> None:
+    host = settings.host if ":" not in settings.host else f"[{settings.host}]"
+    base = f"http://{host}:{settings.port}"
+    if operator_token:
+        msg = (
+            f"HFRR Dashboard ({settings.rig} rig) at {base}/\n"
+            f"    open as operator: {base}/login?token={operator_token}\n"
+            f"    tokens are kept in {settings.data_dir / 'tokens.json'}"
+        )
+    else:
+        msg = f"HFRR Dashboard ({settings.rig} rig) at {base}/ (no access control)"
+    print(msg, file=sys.stderr, flush=True)

@@ -1,0 +1,34 @@
+"""Server settings (pydantic-settings): environment variables with the prefix ``HFRR_``.
+
+pydantic-settings gives typed, validated configuration from the environment and a ``.env``
+file with one model; the CLI options of ``hfrr serve`` override it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    """Every setting of the server; see README "Settings"."""
+
+    model_config = SettingsConfigDict(env_prefix="HFRR_", env_file=".env", extra="ignore")
+
+    host: str = "127.0.0.1"
+    port: int = Field(8000, ge=0, le=65535)
+    rig: Literal["sim", "serial"] = "sim"
+    speed: float | None = Field(1.0, gt=0, description="sim only; None = as fast as possible")
+    data_dir: Path = Path("data")
+    rig_id: str = Field("sim-1", pattern=r"^[A-Za-z0-9_.-]{1,40}$")
+    no_auth: bool = False
+    operator_token: str | None = Field(None, min_length=16)
+    viewer_token: str | None = Field(None, min_length=16)
+    allowed_origins: list[str] = Field(default_factory=list)
+    port_url: str | None = Field(None, description="serial rig: device, pty or socket:// URL")
+    bus_voltage_v: float = Field(42.0, gt=0, le=100)
+    database_url: str | None = Field(None, description="SQLAlchemy URL; default SQLite in data_dir")
+    sim_auto_confirm: bool = True

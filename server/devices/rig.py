@@ -1,0 +1,127 @@
+"""The ``Rig`` contract: what the server needs from a rig, simulated or real.
+
+A rig is configured with a :class:`DriveConfig`, started, and then produces
+:class:`SampleBlock` s (columnar, SI) until it is stopped. ``poll`` is the only way samples
+come out; it never blocks longer than its timeout. ``stop`` and ``abort`` must always work
+and must leave the coil undriven. Implementations: ``sim_rig.SimulatedRig`` now, the serial
+DSP link later; both go through the same compiled kernel or the DSP running it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from server.controllers.base import ControllerKind, Window
+
+#: Columns of a :class:`SampleBlock`, SI units.
+SAMPLE_COLUMNS = (
+    "t_s",  # sample time since the rig's clock started, s
+    "position_m",  # measured (encoder) position, m
+    "voltage_v",  # applied coil voltage, V
+    "friction_n",  # friction sensor (contact friction), N
+    "normal_force_n",  # load cell, N
+    "amplitude_m",  # the controller's amplitude estimate, m
+    "offset_m",  # the controller's offset estimate, m
+    "target_m",  # target amplitude (after the soft ramp), m
+)
+
+
+class RigError(RuntimeError):
+    """A rig refused a command or lost its link; the message says why."""
+
+
+class DriveConfig(BaseModel):
+    """What a rig needs to run one test (SI). Built from a TestSpec by the server."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    controller: ControllerKind
+    gains: dict[str, float] = Field(default_factory=dict)
+    frequency_hz: float = Field(gt=0)
+    amplitude_m: float = Field(ge=0)
+    normal_force_n: float = Field(ge=0)
+    ramp_s: float = Field(0.0, ge=0)
+    voltage_amplitude_v: float | None = None
+    window: Window = "hamming"
+    travel_limit_m: float = Field(gt=0)
+    bus_voltage_v: float = Field(42.0, gt=0)
+
+
+class RigInfo(BaseModel):
+    """Identity and capabilities of a rig."""
+
+    kind: str
+    rig_id: str
+    sample_rate_hz: float
+    firmware: str = ""
+    controllers: list[str] = Field(default_factory=list)
+
+
+class RigHealth(BaseModel):
+    """Link and loop health. ``overruns`` counts blocks produced later than real time."""
+
+    connected: bool
+    driving: bool
+    samples: int = 0
+    blocks: int = 0
+    overruns: int = 0
+    last_sample_age_s: float | None = None
+    lag_s: float = 0.0
+    counters: dict[str, int] = Field(default_factory=dict)
+
+
+@dataclass
+class SampleBlock:
+    """A run of consecutive samples: ``columns[name]`` is a float64 array per SAMPLE_COLUMNS.
+
+    ``first_index`` is the index of the first sample since the rig's clock started;
+    ``trip`` is a rig-side trip reason that ended this block (e.g. "travel"), if any;
+    ``extra`` holds rig-specific columns (the simulated rig's true position, say).
+    """
+
+    first_index: int
+    columns: dict[str, np.ndarray]
+    trip: str | None = None
+    trip_values: dict[str, float] = field(default_factory=dict)
+    extra: dict[str, np.ndarray] = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return int(self.columns["t_s"].shape[0])
+
+
+@runtime_checkable
+class Rig(Protocol):
+    """The contract every rig honours; see the module docstring."""
+
+    def connect(self) -> RigInfo:
+        """Open the link (idempotent); raise RigError when the rig cannot be reached."""
+        ...
+
+    def configure(self, config: DriveConfig) -> None:
+        """Load a test; raise RigError when the rig refuses it. Does not drive the coil."""
+        ...
+
+    def start(self) -> None:
+        """Start driving with the loaded configuration."""
+        ...
+
+    def stop(self) -> None:
+        """Stop driving now (coil off). Idempotent; safe in every state."""
+        ...
+
+    def poll(self, timeout_s: float) -> SampleBlock | None:
+        """Next block of samples, or None if none arrived within ``timeout_s``."""
+        ...
+
+    def health(self) -> RigHealth:
+        """Current link and loop health."""
+        ...
+
+    def close(self) -> None:
+        """Stop and release the link."""
+        ...

@@ -1,0 +1,280 @@
+"""The simulated rig: the compiled kernel behind the ``Rig`` contract, paced to the clock.
+
+The rig's clock runs from ``connect``; the plant is simulated continuously (at rest with the
+coil off between tests). ``poll`` produces the samples that are due at wall-clock time x
+``speed``, in blocks of at most ``max_block_s`` of wall time; ``speed=None`` runs as fast as
+the kernel goes, in blocks of ``max_fast_block_s`` of simulated time. A block produced more
+than ``overrun_s`` behind the clock counts as an overrun, and the clock is re-based
+(simulated time slows down rather than jumping). Idle, the rig runs at real time.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+
+from server.controllers.base import (
+    Controller,
+    ControllerKind,
+    OpenLoopGains,
+    make_controller,
+    parse_gains,
+)
+from server.devices.kernel import (
+    OUT_AMP,
+    OUT_AREF,
+    OUT_DC,
+    OUT_T,
+    OUT_U,
+    OUT_X,
+    OUT_XM,
+    TRIP_NONE,
+    TRIP_NONFINITE,
+    TRIP_TRAVEL,
+)
+from server.devices.params import LoadSplit, PlantParams, RigParams
+from server.devices.rig import DriveConfig, RigError, RigHealth, RigInfo, SampleBlock
+from server.devices.scenarios import Scenario
+from server.devices.sensors import SensorNoise
+from server.devices.simulator import Simulation
+
+_TRIPS = {TRIP_TRAVEL: "travel", TRIP_NONFINITE: "non_finite"}
+
+
+def _idle_controller(period_s: float) -> Controller:
+    return make_controller(
+        ControllerKind.OPEN_LOOP,
+        OpenLoopGains(voltage_amplitude_v=0.0),
+        frequency_hz=50.0,
+        amplitude_m=0.0,
+        period_s=period_s,
+    )
+
+
+class SimulatedRig:
+    """``Rig`` implementation over :class:`server.devices.simulator.Simulation`."""
+
+    def __init__(
+        self,
+        *,
+        rig_id: str = "sim-1",
+        speed: float | None = 1.0,
+        plant: PlantParams | None = None,
+        rig: RigParams | None = None,
+        split: LoadSplit | None = None,
+        max_block_s: float = 0.02,
+        max_fast_block_s: float = 0.5,
+        overrun_s: float = 0.05,
+    ) -> None:
+        if speed is not None and speed <= 0:
+            raise ValueError("speed must be positive (or None for as fast as possible)")
+        self.rig_id = rig_id
+        self.speed = speed
+        self.plant = plant or PlantParams.model_validate({})
+        self.rig = rig or RigParams.model_validate({})
+        self.split = split or LoadSplit.model_validate({})
+        self.max_block_s = max_block_s
+        self.max_fast_block_s = max_fast_block_s
+        self.overrun_s = overrun_s
+        self._lock = threading.Lock()
+        self._sim: Simulation | None = None
+        self._pending: DriveConfig | None = None
+        self._pending_sim: tuple[Scenario, SensorNoise] | None = None
+        self._driving = False
+        self._wall0 = 0.0
+        self._k_wall0 = 0
+        self._blocks = 0
+        self._overruns = 0
+        self._last_sample_wall: float | None = None
+        self._lag_s = 0.0
+
+    # -- Rig contract -------------------------------------------------------------------
+    def connect(self) -> RigInfo:
+        with self._lock:
+            if self._sim is None:
+                self._sim = Simulation(
+                    _idle_controller(self.rig.control_period_s),
+                    plant=self.plant,
+                    rig=self.rig,
+                    split=self.split,
+                    x_limit_m=float("inf"),
+                )
+                self._rebase(time.monotonic())
+        return self.info()
+
+    def info(self) -> RigInfo:
+        return RigInfo(
+            kind="sim",
+            rig_id=self.rig_id,
+            sample_rate_hz=1.0 / self.rig.control_period_s,
+            firmware="hfrr-sim-kernel",
+            controllers=[k.value for k in ControllerKind if k is not ControllerKind.OFF],
+        )
+
+    def set_simulation(self, scenario: Scenario, noise: SensorNoise) -> None:
+        """Scenario and sensor noise for the next configured test (sim only)."""
+        with self._lock:
+            self._pending_sim = (scenario, noise)
+
+    def configure(self, config: DriveConfig) -> None:
+        gains_in = dict(config.gains)
+        if config.controller is ControllerKind.OPEN_LOOP:
+            if config.voltage_amplitude_v is None:
+                raise RigError("open-loop drive needs voltage_amplitude_v")
+            gains_in["voltage_amplitude_v"] = config.voltage_amplitude_v
+        try:
+            parse_gains(config.controller, gains_in)
+        except ValueError as exc:
+            raise RigError(f"gains refused: {exc}") from exc
+        with self._lock:
+            if self._driving:
+                raise RigError("rig is driving; stop it first")
+            self._pending = config
+
+    def start(self) -> None:
+        with self._lock:
+            sim = self._require()
+            cfg = self._pending
+            if cfg is None:
+                raise RigError("not configured")
+            if self._driving:
+                raise RigError("already driving")
+            gains_in = dict(cfg.gains)
+            if cfg.controller is ControllerKind.OPEN_LOOP:
+                gains_in["voltage_amplitude_v"] = cfg.voltage_amplitude_v or 0.0
+            t0 = sim.k * self.rig.control_period_s
+            ctrl = make_controller(
+                cfg.controller,
+                parse_gains(cfg.controller, gains_in),
+                frequency_hz=cfg.frequency_hz,
+                amplitude_m=cfg.amplitude_m,
+                ramp_s=cfg.ramp_s,
+                bus_voltage_v=min(cfg.bus_voltage_v, self.rig.bus_voltage_v),
+                period_s=self.rig.control_period_s,
+                window=cfg.window,
+                t0_s=t0,
+            )
+            scenario, noise = self._pending_sim or (Scenario(), SensorNoise())
+            sim.controller = ctrl
+            sim.normal_force_n = cfg.normal_force_n
+            sim.scenario = scenario
+            sim.scenario_t0_s = t0
+            sim.sensors.noise = noise
+            sim.x_limit_m = cfg.travel_limit_m
+            sim.refresh_substeps()
+            self._driving = True
+            self._rebase(time.monotonic())
+
+    def stop(self) -> None:
+        with self._lock:
+            if self._sim is not None:
+                self._sim.controller.stop_drive()
+                self._sim.x_limit_m = float("inf")
+                if self._driving:
+                    self._driving = False
+                    self._rebase(time.monotonic())
+            self._driving = False
+
+    def poll(self, timeout_s: float) -> SampleBlock | None:
+        deadline = time.monotonic() + max(0.0, timeout_s)
+        while True:
+            with self._lock:
+                sim = self._require()
+                n = self._due(sim, time.monotonic())
+                if n > 0:
+                    return self._produce(sim, n)
+                wait = self._time_to_next(sim)
+            now = time.monotonic()
+            if now >= deadline:
+                return None
+            time.sleep(max(0.0005, min(wait, deadline - now)))
+
+    def health(self) -> RigHealth:
+        with self._lock:
+            sim = self._sim
+            age = None
+            if self._last_sample_wall is not None:
+                age = time.monotonic() - self._last_sample_wall
+            return RigHealth(
+                connected=sim is not None,
+                driving=self._driving,
+                samples=sim.k if sim else 0,
+                blocks=self._blocks,
+                overruns=self._overruns,
+                last_sample_age_s=age,
+                lag_s=self._lag_s,
+            )
+
+    def close(self) -> None:
+        self.stop()
+        with self._lock:
+            self._sim = None
+
+    # -- internals ----------------------------------------------------------------------
+    def _require(self) -> Simulation:
+        if self._sim is None:
+            raise RigError("simulated rig not connected")
+        return self._sim
+
+    def _rate(self) -> float:
+        """Simulated samples per wall second (idle: real time, whatever the speed)."""
+        speed = self.speed if (self._driving and self.speed is not None) else 1.0
+        return speed / self.rig.control_period_s
+
+    def _rebase(self, now: float) -> None:
+        sim = self._require()
+        self._wall0 = now
+        self._k_wall0 = sim.k
+
+    def _due(self, sim: Simulation, now: float) -> int:
+        if self._driving and self.speed is None:
+            return max(1, round(self.max_fast_block_s / self.rig.control_period_s))
+        cap = max(1, round(self.max_block_s * self._rate()))
+        due = self._k_wall0 + int((now - self._wall0) * self._rate()) - sim.k
+        lag = due / self._rate()
+        self._lag_s = max(0.0, lag)
+        if lag > self.overrun_s:
+            self._overruns += 1
+            self._rebase(now)
+            return cap
+        min_block = max(1, round(0.004 * self._rate()))
+        return min(due, cap) if due >= min_block else 0
+
+    def _time_to_next(self, sim: Simulation) -> float:
+        min_block = max(1, round(0.004 * self._rate()))
+        target_k = sim.k + min_block
+        return self._wall0 + (target_k - self._k_wall0) / self._rate() - time.monotonic()
+
+    def _produce(self, sim: Simulation, n: int) -> SampleBlock:
+        first = sim.k
+        was_driving = self._driving
+        b = sim.run(n)
+        d = b.data
+        self._blocks += 1
+        self._last_sample_wall = time.monotonic()
+        trip = _TRIPS.get(b.trip_code) if b.trip_code != TRIP_NONE else None
+        values: dict[str, float] = {}
+        if trip is not None and was_driving:
+            values = {"position_um": float(sim.xs[0]) * 1e6, "limit_um": sim.x_limit_m * 1e6}
+            sim.controller.stop_drive()
+            sim.x_limit_m = float("inf")
+            self._driving = False
+            self._rebase(time.monotonic())
+        return SampleBlock(
+            first_index=first,
+            columns={
+                "t_s": d[OUT_T].copy(),
+                "position_m": d[OUT_XM].copy(),
+                "voltage_v": d[OUT_U].copy(),
+                "friction_n": b.friction_sensor_n,
+                "normal_force_n": b.normal_force_sensor_n,
+                "amplitude_m": d[OUT_AMP].copy(),
+                "offset_m": d[OUT_DC].copy(),
+                "target_m": d[OUT_AREF].copy(),
+            },
+            trip=trip,
+            trip_values=values,
+            extra={"true_position_m": np.ascontiguousarray(d[OUT_X])},
+        )

@@ -1,0 +1,1 @@
+"""Run lifecycle: state machine, interlocks, per-cycle metrics and the control worker."""

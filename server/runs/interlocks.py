@@ -1,0 +1,142 @@
+"""Interlocks: travel, voltage at the bus, amplitude band, non-finite values, link health.
+
+Checked when armed (before the coil is driven) and on every block; the first one that fires
+is returned as a :class:`Trip` and the state machine latches it. Dwell-based checks run on
+sample time, so they behave the same at any simulation speed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from server.devices.rig import RigHealth, SampleBlock
+from server.spec import TestSpec
+
+
+@dataclass(frozen=True)
+class Trip:
+    """Why a run was tripped, and the values that tripped it (SI, names with units)."""
+
+    reason: str
+    values: dict[str, Any] = field(default_factory=dict)
+
+
+class Interlocks:
+    """Per-run interlock state. ``t_start_s`` is the rig time at which the run started."""
+
+    def __init__(self, spec: TestSpec, *, bus_voltage_v: float, t_start_s: float) -> None:
+        self.spec = spec
+        self.lim = spec.limits
+        self.bus_voltage_v = bus_voltage_v
+        self.t_start_s = t_start_s
+        self._sat_since: float | None = None
+        self._band_since: float | None = None
+
+    @staticmethod
+    def arm(spec: TestSpec, health: RigHealth, bus_voltage_v: float) -> Trip | None:
+        """Checks before the coil is driven: link up and not stale, limits coherent."""
+        if not health.connected:
+            return Trip("link_lost", {"connected": False})
+        age = health.last_sample_age_s
+        if age is not None and age > spec.limits.link_timeout_s:
+            return Trip("link_lost", {"last_sample_age_s": age})
+        if spec.voltage_amplitude_v is not None and spec.voltage_amplitude_v > bus_voltage_v:
+            return Trip(
+                "voltage",
+                {"voltage_amplitude_v": spec.voltage_amplitude_v, "bus_voltage_v": bus_voltage_v},
+            )
+        return None
+
+    def check(self, block: SampleBlock) -> Trip | None:
+        """Check one block; returns the first trip, or None."""
+        c = block.columns
+        if block.trip is not None:
+            return Trip(block.trip, dict(block.trip_values))
+        for name in ("position_m", "voltage_v", "amplitude_m"):
+            arr = c[name]
+            if not np.all(np.isfinite(arr)):
+                bad = int(np.flatnonzero(~np.isfinite(arr))[0])
+                return Trip("non_finite", {"column": name, "t_s": float(c["t_s"][bad])})
+        t = c["t_s"]
+        x = c["position_m"]
+        limit_m = self.lim.travel_limit_um * 1e-6
+        over = np.flatnonzero(np.abs(x) > limit_m)
+        if over.size:
+            j = int(over[0])
+            return Trip(
+                "travel",
+                {
+                    "position_um": float(x[j]) * 1e6,
+                    "limit_um": self.lim.travel_limit_um,
+                    "t_s": float(t[j]),
+                },
+            )
+        trip = self._dwell_voltage(t, c["voltage_v"])
+        if trip is not None:
+            return trip
+        return self._dwell_band(t, c["amplitude_m"], c["target_m"])
+
+    def _dwell_voltage(self, t: np.ndarray, u: np.ndarray) -> Trip | None:
+        start, end = _dwell(np.abs(u) >= 0.999 * self.bus_voltage_v, t, self._sat_since)
+        self._sat_since = start
+        if start is not None and end is not None and end - start > self.lim.voltage_dwell_s:
+            return Trip(
+                "voltage",
+                {
+                    "bus_voltage_v": self.bus_voltage_v,
+                    "at_bus_for_s": end - start,
+                    "dwell_s": self.lim.voltage_dwell_s,
+                    "t_s": end,
+                },
+            )
+        return None
+
+    def _dwell_band(self, t: np.ndarray, amp: np.ndarray, target: np.ndarray) -> Trip | None:
+        settle_end = self.t_start_s + self.spec.ramp_s + self.lim.settle_s
+        if t[-1] < settle_end:
+            self._band_since = None
+            return None
+        band = self.lim.amplitude_band_pct / 100.0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            rel = np.where(target > 0, amp / target - 1.0, 0.0)
+        outside = (np.abs(rel) > band) & (t >= settle_end)
+        start, end = _dwell(outside, t, self._band_since)
+        self._band_since = start
+        if start is not None and end is not None and end - start > self.lim.amplitude_dwell_s:
+            return Trip(
+                "amplitude_band",
+                {
+                    "amplitude_um": float(amp[-1]) * 1e6,
+                    "target_um": float(target[-1]) * 1e6,
+                    "band_pct": self.lim.amplitude_band_pct,
+                    "outside_for_s": end - start,
+                    "t_s": end,
+                },
+            )
+        return None
+
+    def link_timeout(self, silent_for_s: float) -> Trip | None:
+        """Link health: no samples for longer than the timeout."""
+        if silent_for_s > self.lim.link_timeout_s:
+            return Trip("link_lost", {"no_samples_for_s": round(silent_for_s, 4)})
+        return None
+
+
+def _dwell(
+    flag: np.ndarray, t: np.ndarray, since: float | None
+) -> tuple[float | None, float | None]:
+    """Track a condition across blocks: (time it became continuously true, time of last sample).
+
+    Returns (None, None) when the condition is false at the block's end.
+    """
+    if not flag[-1]:
+        return None, None
+    false_idx = np.flatnonzero(~flag)
+    if false_idx.size:
+        start = float(t[false_idx[-1] + 1])
+    else:
+        start = since if since is not None else float(t[0])
+    return start, float(t[-1])

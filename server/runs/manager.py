@@ -1,0 +1,552 @@
+"""The control worker: owns the rig, runs one test at a time, checks interlocks on every block.
+
+One thread does everything that touches the rig: it drains the command queue (start, stop,
+abort, acknowledge), polls the rig for the next block, checks the interlocks, advances the
+state machine, computes per-cycle metrics and hands messages to ``publish`` and records to
+the recorder. ``publish`` and the recorder must never block (the server's publish only
+schedules a call on the event loop); so nothing on the web side can make this loop wait.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import logging
+import math
+import queue
+import secrets
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from typing import Any, Protocol
+
+import numpy as np
+from pydantic import BaseModel
+
+from server.devices.rig import Rig, RigError, SampleBlock
+from server.messages import Cycle, Page, RunInfo, State, StateInfo, TripMsg
+from server.runs.cycles import CycleAnalyzer, CycleMetrics
+from server.runs.interlocks import Interlocks, Trip
+from server.runs.state import ACTIVE, IllegalTransition, RunState, StateMachine, Transition
+from server.spec import TestSpec
+
+log = logging.getLogger("hfrr.worker")
+
+PAGE_COLUMNS = ("t_s", "position_um", "voltage_v", "friction_n", "amplitude_um", "target_um")
+
+
+class Busy(RuntimeError):
+    """A test is already running."""
+
+
+class Latched(RuntimeError):
+    """A trip is latched; acknowledge it first."""
+
+
+class RunRecorder(Protocol):
+    """Where runs are logged (the run database). Every method must return quickly."""
+
+    def begin(self, run: RunRecord) -> None: ...
+
+    def samples(self, run: RunRecord, block: SampleBlock) -> None: ...
+
+    def cycles(self, run: RunRecord, rows: list[CycleMetrics]) -> None: ...
+
+    def event(self, run: RunRecord | None, event: dict[str, Any]) -> None: ...
+
+    def end(self, run: RunRecord) -> None: ...
+
+
+class NullRecorder:
+    """Records nothing (headless tests of the worker)."""
+
+    def begin(self, run: RunRecord) -> None:
+        return None
+
+    def samples(self, run: RunRecord, block: SampleBlock) -> None:
+        return None
+
+    def cycles(self, run: RunRecord, rows: list[CycleMetrics]) -> None:
+        return None
+
+    def event(self, run: RunRecord | None, event: dict[str, Any]) -> None:
+        return None
+
+    def end(self, run: RunRecord) -> None:
+        return None
+
+
+@dataclass
+class RunRecord:
+    """One run as the worker knows it. Times: ``started_at`` unix s, ``t_start_s`` rig s."""
+
+    run_id: str
+    spec: TestSpec
+    started_at: float
+    t_start_s: float = math.nan
+    state: RunState = RunState.STARTING
+    ended_at: float | None = None
+    reason: str | None = None
+    values: dict[str, Any] = field(default_factory=dict)
+    summary: dict[str, Any] = field(default_factory=dict)
+    by: str | None = None
+    elapsed_s: float = 0.0
+    samples: int = 0
+    cycles: list[CycleMetrics] = field(default_factory=list)
+
+    def info(self) -> RunInfo:
+        return RunInfo(
+            run_id=self.run_id,
+            spec=self.spec.model_dump(mode="json"),
+            state=self.state.value,
+            started_at=self.started_at,
+            ended_at=self.ended_at,
+            elapsed_s=round(self.elapsed_s, 6),
+            duration_s=self.spec.duration_s,
+            reason=self.reason,
+            summary=self.summary,
+            by=self.by,
+        )
+
+
+def new_run_id(rig_id: str) -> str:
+    """Unique across rigs: rig id, UTC start time and a random suffix."""
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
+    return f"{rig_id}-{stamp}-{secrets.token_hex(3)}"
+
+
+@dataclass
+class _Command:
+    name: str
+    args: dict[str, Any]
+    future: concurrent.futures.Future[Any]
+
+
+class RigService:
+    """Owns a :class:`Rig`; see the module docstring."""
+
+    def __init__(
+        self,
+        rig: Rig,
+        publish: Callable[[BaseModel], None],
+        *,
+        rig_id: str,
+        recorder: RunRecorder | None = None,
+        bus_voltage_v: float = 42.0,
+        page_interval_s: float = 0.05,
+        page_points: int = 100,
+        idle_link_timeout_s: float = 2.0,
+    ) -> None:
+        self.rig = rig
+        self.publish = publish
+        self.rig_id = rig_id
+        self.recorder: RunRecorder = recorder or NullRecorder()
+        self.bus_voltage_v = bus_voltage_v
+        self.page_interval_s = page_interval_s
+        self.page_points = page_points
+        self.idle_link_timeout_s = idle_link_timeout_s
+        self.machine = StateMachine()
+        self.run: RunRecord | None = None
+        self.latest: dict[str, Any] | None = None
+        self.events: deque[dict[str, Any]] = deque(maxlen=1000)
+        self.rig_info: dict[str, Any] = {}
+        self.link_ok = False
+        self.worker_error: str | None = None
+        self._commands: queue.Queue[_Command] = queue.Queue()
+        self._quit = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._interlocks: Interlocks | None = None
+        self._cycles: CycleAnalyzer | None = None
+        self._page: list[SampleBlock] = []
+        self._page_wall = 0.0
+        self._last_block_wall = time.monotonic()
+        self._rig_time_s = 0.0
+        self._lock = threading.Lock()
+
+    # -- lifecycle ----------------------------------------------------------------------
+    def start_worker(self) -> None:
+        info = self.rig.connect()
+        self.rig_info = info.model_dump()
+        self.link_ok = True
+        self._thread = threading.Thread(target=self._loop, name="hfrr-rig-worker", daemon=True)
+        self._thread.start()
+
+    def shutdown(self, timeout_s: float = 5.0) -> None:
+        """Stop any run (as aborted), stop the worker and close the rig."""
+        if self.machine.state in ACTIVE:
+            try:
+                self.command("abort", by="server shutdown").result(timeout_s)
+            except Exception:  # the worker may be gone; make the coil safe regardless
+                log.exception("abort at shutdown failed")
+        self._quit.set()
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+        try:
+            self.rig.stop()
+        finally:
+            self.rig.close()
+
+    @property
+    def worker_alive(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    # -- commands (any thread) ----------------------------------------------------------
+    def command(self, name: str, **args: Any) -> concurrent.futures.Future[Any]:
+        """Queue a command for the worker; the future resolves with its result or error.
+
+        If the worker is dead, stop and abort still make the coil safe directly.
+        """
+        fut: concurrent.futures.Future[Any] = concurrent.futures.Future()
+        if not self.worker_alive:
+            if name in ("stop", "abort"):
+                self.rig.stop()
+                fut.set_result(self.snapshot())
+            else:
+                fut.set_exception(RigError(f"control worker is not running: {self.worker_error}"))
+            return fut
+        self._commands.put(_Command(name, args, fut))
+        return fut
+
+    def snapshot(self) -> dict[str, Any]:
+        """State, current run, latest metrics and health, for GET /api/rig."""
+        with self._lock:
+            run = self.run.info().model_dump() if self.run else None
+            latest = dict(self.latest) if self.latest else None
+        health = self.rig.health().model_dump()
+        health["worker_alive"] = self.worker_alive
+        health["link_ok"] = self.link_ok
+        return {
+            "rig": self.rig_info,
+            "state": self.state_info().model_dump(),
+            "run": run,
+            "latest": latest,
+            "health": health,
+        }
+
+    def state_info(self) -> StateInfo:
+        tr = self.machine.last
+        if tr is None:
+            return StateInfo(state=self.machine.state.value)
+        return _state_info(tr)
+
+    # -- worker -------------------------------------------------------------------------
+    def _loop(self) -> None:
+        try:
+            while not self._quit.is_set():
+                self._drain_commands()
+                block = self.rig.poll(0.02)
+                now = time.monotonic()
+                if block is None:
+                    self._on_silence(now - self._last_block_wall)
+                    continue
+                self._last_block_wall = now
+                if not self.link_ok:
+                    self.link_ok = True
+                self._on_block(block, now)
+        except Exception as exc:  # software error: make safe, record, keep stop working
+            log.exception("control worker failed")
+            self.worker_error = repr(exc)
+            try:
+                self.rig.stop()
+            finally:
+                if self.run is not None and self.machine.state in ACTIVE:
+                    self._end(RunState.FAILED, reason="software_error", values={"error": repr(exc)})
+            for cmd in self._pending_commands():
+                cmd.future.set_exception(RigError("control worker failed"))
+
+    def _pending_commands(self) -> list[_Command]:
+        out = []
+        while True:
+            try:
+                out.append(self._commands.get_nowait())
+            except queue.Empty:
+                return out
+
+    def _drain_commands(self) -> None:
+        for cmd in self._pending_commands():
+            try:
+                handler = getattr(self, f"_cmd_{cmd.name}")
+                cmd.future.set_result(handler(**cmd.args))
+            except Exception as exc:
+                cmd.future.set_exception(exc)
+
+    def _cmd_start(self, spec: TestSpec, by: str) -> dict[str, Any]:
+        state = self.machine.state
+        if state in ACTIVE:
+            raise Busy(f"a test is {state.value}: {self.run.run_id if self.run else ''}")
+        if state is RunState.TRIPPED:
+            reason = self.machine.last.reason if self.machine.last else None
+            raise Latched(f"trip latched ({reason}); acknowledge it first")
+        config = spec.drive_config(self.bus_voltage_v)
+        self.rig.configure(config)  # may raise RigError: nothing started
+        sim_opts = getattr(self.rig, "set_simulation", None)
+        if callable(sim_opts):
+            from server.devices.sensors import SensorNoise
+
+            sim_opts(
+                spec.simulation.scenario,
+                SensorNoise(
+                    friction_noise_n=spec.simulation.friction_noise_n,
+                    normal_force_noise_n=spec.simulation.normal_force_noise_n,
+                ),
+            )
+        run = RunRecord(run_id=new_run_id(self.rig_id), spec=spec, started_at=time.time(), by=by)
+        with self._lock:
+            self.run = run
+            self.latest = None
+        self._transition(RunState.STARTING, by=by, reason="start")
+        self.recorder.begin(run)
+        trip = Interlocks.arm(spec, self.rig.health(), self.bus_voltage_v)
+        if trip is not None:
+            self._trip(trip)
+            return self.snapshot()
+        self.rig.start()
+        # the run's rig time starts at the next sample the rig produces
+        run.t_start_s = math.nan
+        self._page = []
+        self._page_wall = time.monotonic()
+        self._last_block_wall = time.monotonic()
+        return self.snapshot()
+
+    def _cmd_stop(self, by: str) -> dict[str, Any]:
+        if self.machine.state in ACTIVE:
+            self.rig.stop()
+            self._end(RunState.STOPPED, reason="operator_stop", by=by)
+        return self.snapshot()
+
+    def _cmd_abort(self, by: str) -> dict[str, Any]:
+        self.rig.stop()
+        if self.machine.state in ACTIVE:
+            self._end(RunState.ABORTED, reason="operator_abort", by=by)
+        return self.snapshot()
+
+    def _cmd_acknowledge(self, by: str) -> dict[str, Any]:
+        if self.machine.state is RunState.TRIPPED:
+            self._transition(RunState.IDLE, by=by, reason="acknowledged")
+        return self.snapshot()
+
+    def _on_silence(self, silent_s: float) -> None:
+        run = self.run
+        if run is not None and self.machine.state in ACTIVE and self._interlocks is not None:
+            trip = self._interlocks.link_timeout(silent_s)
+            if trip is not None:
+                self.rig.stop()
+                self._trip(trip)
+        elif silent_s > self.idle_link_timeout_s and self.link_ok:
+            self.link_ok = False
+            self._event({"type": "link", "ok": False, "silent_s": round(silent_s, 3)})
+
+    def _on_block(self, block: SampleBlock, now: float) -> None:
+        run = self.run
+        active = run is not None and self.machine.state in ACTIVE
+        self._rig_time_s = float(block.columns["t_s"][-1])
+        if active and run is not None:
+            if math.isnan(run.t_start_s):
+                run.t_start_s = float(block.columns["t_s"][0])
+                self._interlocks = Interlocks(
+                    run.spec, bus_voltage_v=self.bus_voltage_v, t_start_s=run.t_start_s
+                )
+                self._cycles = CycleAnalyzer(
+                    run.spec.frequency_hz, _sample_period(block), run.t_start_s
+                )
+            block = self._trim_to_duration(run, block)
+            self._on_run_block(run, block)
+        self._page.append(block)
+        if now - self._page_wall >= self.page_interval_s:
+            self._flush_page()
+            self._page_wall = now
+
+    def _trim_to_duration(self, run: RunRecord, block: SampleBlock) -> SampleBlock:
+        t_end = run.t_start_s + run.spec.duration_s
+        t = block.columns["t_s"]
+        if t[-1] < t_end - 1e-12:
+            return block
+        n = int(np.searchsorted(t, t_end - 1e-12))
+        return SampleBlock(
+            first_index=block.first_index,
+            columns={k: v[:n] for k, v in block.columns.items()},
+            trip=block.trip,
+            trip_values=block.trip_values,
+            extra={k: v[:n] for k, v in block.extra.items()},
+        )
+
+    def _on_run_block(self, run: RunRecord, block: SampleBlock) -> None:
+        assert self._interlocks is not None and self._cycles is not None
+        if block.n:
+            run.samples += block.n
+            run.elapsed_s = float(block.columns["t_s"][-1]) - run.t_start_s
+            self.recorder.samples(run, block)
+            rows = self._cycles.feed(block)
+            if rows:
+                run.cycles.extend(rows)
+                if len(run.cycles) > 20000:
+                    del run.cycles[: len(run.cycles) - 20000]
+                self.recorder.cycles(run, rows)
+                with self._lock:
+                    self.latest = rows[-1].as_dict()
+                for row in rows:
+                    self.publish(Cycle(run_id=run.run_id, metrics=row.as_dict()))
+            trip = self._interlocks.check(block)
+            if trip is not None:
+                self.rig.stop()
+                self._trip(trip)
+                return
+        if block.trip is not None:
+            self.rig.stop()
+            self._trip(Trip(block.trip, dict(block.trip_values)))
+            return
+        if self.machine.state is RunState.STARTING and run.elapsed_s >= run.spec.ramp_s:
+            self._transition(RunState.RUNNING, reason="ramp_done")
+        if run.elapsed_s >= run.spec.duration_s - 1.5 * _sample_period(block):
+            self.rig.stop()
+            self._end(RunState.COMPLETED, reason="duration_reached")
+
+    def _flush_page(self) -> None:
+        if not self._page:
+            return
+        cols = {
+            k: np.concatenate([b.columns[k] for b in self._page])
+            for k in ("t_s", "position_m", "voltage_v", "friction_n", "amplitude_m", "target_m")
+        }
+        self._page = []
+        n = cols["t_s"].size
+        stride = max(1, math.ceil(n / self.page_points))
+        sl = slice(None, None, stride)
+        run = self.run
+        page = Page(
+            run_id=run.run_id if run is not None and self.machine.state in ACTIVE else None,
+            decimation=stride,
+            columns={
+                "t_s": _round(cols["t_s"][sl], 6),
+                "position_um": _round(cols["position_m"][sl] * 1e6, 4),
+                "voltage_v": _round(cols["voltage_v"][sl], 4),
+                "friction_n": _round(cols["friction_n"][sl], 5),
+                "amplitude_um": _round(cols["amplitude_m"][sl] * 1e6, 4),
+                "target_um": _round(cols["target_m"][sl] * 1e6, 4),
+            },
+        )
+        self.publish(page)
+
+    # -- transitions --------------------------------------------------------------------
+    def _transition(
+        self,
+        state: RunState,
+        *,
+        reason: str | None = None,
+        values: dict[str, Any] | None = None,
+        by: str | None = None,
+    ) -> Transition:
+        run = self.run
+        tr = self.machine.transition(
+            state, run_id=run.run_id if run else None, reason=reason, values=values, by=by
+        )
+        if run is not None and state not in (RunState.IDLE,):
+            run.state = state
+        event = {
+            "type": "state",
+            "seq": tr.seq,
+            "at": tr.at,
+            "from": tr.previous.value,
+            "to": tr.state.value,
+            "reason": reason,
+            "values": tr.values,
+            "by": by,
+            "run_id": tr.run_id,
+        }
+        self._event(event)
+        log.info("state %s -> %s (%s) by %s", tr.previous, tr.state, reason, by)
+        self.publish(State(state=_state_info(tr), run=run.info() if run else None))
+        return tr
+
+    def _event(self, event: dict[str, Any]) -> None:
+        self.events.append(event)
+        self.recorder.event(self.run, event)
+
+    def _trip(self, trip: Trip) -> None:
+        run = self.run
+        self.publish(
+            TripMsg(run_id=run.run_id if run else None, reason=trip.reason, values=trip.values)
+        )
+        self._end(RunState.TRIPPED, reason=trip.reason, values=trip.values)
+
+    def _end(
+        self,
+        state: RunState,
+        *,
+        reason: str,
+        values: dict[str, Any] | None = None,
+        by: str | None = None,
+    ) -> None:
+        run = self.run
+        if run is None:
+            return
+        self._flush_page()
+        run.ended_at = time.time()
+        run.reason = reason
+        run.values = dict(values or {})
+        run.summary = summarise(run)
+        try:
+            self._transition(state, reason=reason, values=values, by=by)
+        except IllegalTransition:
+            log.warning("ignored %s in state %s", state, self.machine.state)
+            return
+        self.recorder.end(run)
+        self._interlocks = None
+        self._cycles = None
+
+
+def _sample_period(block: SampleBlock) -> float:
+    t = block.columns["t_s"]
+    return float(t[1] - t[0]) if t.size > 1 else 1e-4
+
+
+def _round(a: np.ndarray, nd: int) -> list[float]:
+    return [float(v) for v in np.round(a, nd)]
+
+
+def _state_info(tr: Transition) -> StateInfo:
+    return StateInfo(
+        state=tr.state.value,
+        previous=tr.previous.value,
+        transition_seq=tr.seq,
+        at=tr.at,
+        run_id=tr.run_id,
+        reason=tr.reason,
+        values=tr.values,
+        by=tr.by,
+    )
+
+
+def summarise(run: RunRecord, last_s: float = 0.5) -> dict[str, Any]:
+    """Run summary from its cycles: steady figures over the last ``last_s`` s, convergence."""
+    rows = run.cycles
+    out: dict[str, Any] = {
+        "cycles": len(rows),
+        "samples": run.samples,
+        "elapsed_s": round(run.elapsed_s, 6),
+    }
+    if not rows:
+        return out
+    t_end = rows[-1].t_s
+    tail = [r for r in rows if r.t_s >= t_end - last_s] or rows[-1:]
+    target = tail[-1].target_um
+    amp = float(np.mean([r.amplitude_um for r in tail]))
+    out.update(
+        amplitude_um=amp,
+        rel_amplitude_error=(amp - target) / target if target > 0 else None,
+        offset_um=float(np.mean([r.offset_um for r in tail])),
+        thd=float(np.mean([r.thd for r in tail])),
+        friction_coefficient=float(np.mean([r.friction_coefficient for r in tail])),
+        peak_voltage_v=float(max(r.peak_voltage_v for r in rows)),
+    )
+    t_conv = None
+    for r in rows:
+        ok = r.target_um > 0 and abs(r.amplitude_um / r.target_um - 1.0) <= 0.01
+        if ok and t_conv is None:
+            t_conv = r.t_s
+        elif not ok:
+            t_conv = None
+    out["t_converge_s"] = t_conv
+    return out
