@@ -1,3 +1,141 @@
-"""Shared fixtures."""
+"""Shared fixtures: a real ``hfrr serve`` subprocess on a free loopback port."""
 
 from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def wait_for(cond: Callable[[], Any], timeout: float = 30.0, every: float = 0.05) -> Any:
+    """Poll ``cond`` until it returns something truthy; fail after ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    last: Any = None
+    while time.monotonic() < deadline:
+        last = cond()
+        if last:
+            return last
+        time.sleep(every)
+    raise AssertionError(f"condition not met within {timeout} s (last: {last!r})")
+
+
+@dataclass
+class Server:
+    """A running ``hfrr serve`` process."""
+
+    proc: subprocess.Popen[bytes]
+    port: int
+    data_dir: Path
+    log_path: Path
+    args: list[str] = field(default_factory=list)
+
+    @property
+    def base(self) -> str:
+        return f"http://127.0.0.1:{self.port}"
+
+    @property
+    def ws_url(self) -> str:
+        return f"ws://127.0.0.1:{self.port}/ws"
+
+    def tokens(self) -> dict[str, str]:
+        return json.loads((self.data_dir / "tokens.json").read_text())
+
+    @property
+    def operator(self) -> str:
+        return self.tokens()["operator"]
+
+    @property
+    def viewer(self) -> str:
+        return self.tokens()["viewer"]
+
+    def client(self, token: str | None = None, **kw: Any) -> httpx.Client:
+        headers = {"Authorization": f"Bearer {token}"} if token else {}
+        return httpx.Client(base_url=self.base, headers=headers, timeout=10.0, **kw)
+
+    def op(self) -> httpx.Client:
+        return self.client(self.operator)
+
+    def log(self) -> str:
+        return self.log_path.read_text(errors="replace")
+
+    def stop(self, sig: int = signal.SIGTERM) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(15)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+
+
+def start_server(
+    data_dir: Path, *args: str, env: dict[str, str] | None = None, port: int | None = None
+) -> Server:
+    """Start ``hfrr serve`` (sim rig unless args say otherwise) and wait for /healthz."""
+    port = port or free_port()
+    data_dir.mkdir(parents=True, exist_ok=True)
+    log_path = data_dir / f"server-{port}.log"
+    cmd = [
+        sys.executable,
+        "-m",
+        "server.cli",
+        "serve",
+        "--port",
+        str(port),
+        "--data-dir",
+        str(data_dir),
+        *args,
+    ]
+    full_env = dict(os.environ)
+    full_env.update(env or {})
+    with log_path.open("wb") as fh:
+        proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=full_env)
+    srv = Server(proc, port, data_dir, log_path, list(args))
+
+    def up() -> bool:
+        if proc.poll() is not None:
+            raise AssertionError(f"server exited {proc.returncode}:\n{srv.log()}")
+        try:
+            return httpx.get(f"{srv.base}/healthz", timeout=1.0).status_code == 200
+        except httpx.HTTPError:
+            return False
+
+    wait_for(up, timeout=60.0, every=0.1)
+    return srv
+
+
+@pytest.fixture
+def server_factory(tmp_path: Path) -> Iterator[Callable[..., Server]]:
+    started: list[Server] = []
+
+    def make(*args: str, data_dir: Path | None = None, **kw: Any) -> Server:
+        srv = start_server(data_dir or tmp_path / f"data{len(started)}", *args, **kw)
+        started.append(srv)
+        return srv
+
+    yield make
+    for srv in started:
+        srv.stop()
+
+
+@pytest.fixture
+def server(server_factory: Callable[..., Server]) -> Server:
+    """A sim server at speed 5."""
+    return server_factory("--speed", "5")

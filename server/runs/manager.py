@@ -45,8 +45,17 @@ class Latched(RuntimeError):
     """A trip is latched; acknowledge it first."""
 
 
+class StorageError(RuntimeError):
+    """The run log refuses a start (too little disk, database down); nothing starts."""
+
+
 class RunRecorder(Protocol):
-    """Where runs are logged (the run database). Every method must return quickly."""
+    """Where runs are logged (the run database). Every method must return quickly.
+
+    ``check_start`` runs before a test is started and may raise :class:`StorageError`.
+    """
+
+    def check_start(self, spec: TestSpec) -> None: ...
 
     def begin(self, run: RunRecord) -> None: ...
 
@@ -61,6 +70,9 @@ class RunRecorder(Protocol):
 
 class NullRecorder:
     """Records nothing (headless tests of the worker)."""
+
+    def check_start(self, spec: TestSpec) -> None:
+        return None
 
     def begin(self, run: RunRecord) -> None:
         return None
@@ -279,6 +291,7 @@ class RigService:
         if state is RunState.TRIPPED:
             reason = self.machine.last.reason if self.machine.last else None
             raise Latched(f"trip latched ({reason}); acknowledge it first")
+        self.recorder.check_start(spec)  # may raise StorageError: nothing started
         config = spec.drive_config(self.bus_voltage_v)
         self.rig.configure(config)  # may raise RigError: nothing started
         sim_opts = getattr(self.rig, "set_simulation", None)

@@ -12,7 +12,7 @@ from fastapi import APIRouter, HTTPException, Request, status
 from server.api.deps import Operator, StateDep, Viewer
 from server.auth import Principal
 from server.devices.rig import RigError
-from server.runs.manager import Busy, Latched
+from server.runs.manager import Busy, Latched, StorageError
 from server.spec import TestSpec
 
 router = APIRouter(prefix="/api", tags=["rig"])
@@ -34,6 +34,10 @@ async def _run(st: StateDep, name: str, **args: Any) -> dict[str, Any]:
         raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from exc
     except Latched as exc:
         raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from exc
+    except StorageError as exc:
+        raise HTTPException(
+            status.HTTP_507_INSUFFICIENT_STORAGE, f"run log refused: {exc}"
+        ) from exc
     except RigError as exc:
         raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, f"rig refused: {exc}") from exc
     except TimeoutError as exc:
