@@ -57,7 +57,10 @@ def _audit(st: StateDep, action: str, who: str, **extra: Any) -> None:
 @router.get("/rig", summary="State, current run, latest metrics and health")
 async def get_rig(st: StateDep, _: Viewer) -> dict[str, Any]:
     snap = st.service.snapshot()
-    snap["clients"] = len(st.hub.clients)
+    snap["clients"] = [
+        {"role": c.role, "queued": len(c.entries), "sent": c.sent, "dropped_pages": c.dropped_pages}
+        for c in st.hub.clients
+    ]
     snap["dropped_pages"] = st.hub.dropped_pages
     return snap
 
