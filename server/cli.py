@@ -175,6 +175,15 @@ def listening_socket(host: str, port: int) -> socket.socket:
     return sock
 
 
+def _cmd_dsp_emulator(args: argparse.Namespace) -> int:
+    if getattr(args, "emulator_missing", False):
+        print("hfrr dsp-emulator: not built yet", file=sys.stderr)
+        return 1
+    from server.devices.dsp_emulator import run_from_args
+
+    return run_from_args(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="hfrr", description="HFRR Dashboard")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -185,12 +194,24 @@ def build_parser() -> argparse.ArgumentParser:
         "--report", type=Path, default=Path("docs/validation.md"), help="markdown report path"
     )
     _add_serve(sub)
+    e = sub.add_parser("dsp-emulator", help="emulate the rig's DSP behind the serial protocol")
+    try:
+        from server.devices.dsp_emulator import configure_parser
+    except ModuleNotFoundError:
+        e.set_defaults(emulator_missing=True)
+    else:
+        configure_parser(e)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    handlers = {"simulate": _cmd_simulate, "validate": _cmd_validate, "serve": _cmd_serve}
+    handlers = {
+        "simulate": _cmd_simulate,
+        "validate": _cmd_validate,
+        "serve": _cmd_serve,
+        "dsp-emulator": _cmd_dsp_emulator,
+    }
     return handlers[args.command](args)
 
 
