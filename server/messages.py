@@ -62,6 +62,8 @@ class Page(_Msg):
     type: Literal["page"] = "page"
     run_id: str | None
     decimation: int
+    produced_at: float = Field(0.0, description="unix time the newest sample was produced, s")
+    oldest_at: float = Field(0.0, description="unix time the oldest sample was produced, s")
     columns: dict[str, list[float]] = Field(
         description="columnar samples: t_s, position_um, voltage_v, friction_n, amplitude_um, "
         "target_um"

@@ -147,7 +147,7 @@ class RigService:
         rig_id: str,
         recorder: RunRecorder | None = None,
         bus_voltage_v: float = 42.0,
-        page_interval_s: float = 0.05,
+        page_interval_s: float = 0.04,
         page_points: int = 100,
         idle_link_timeout_s: float = 2.0,
     ) -> None:
@@ -172,6 +172,7 @@ class RigService:
         self._interlocks: Interlocks | None = None
         self._cycles: CycleAnalyzer | None = None
         self._page: list[SampleBlock] = []
+        self._page_times: list[float] = []
         self._page_wall = 0.0
         self._last_block_wall = time.monotonic()
         self._rig_time_s = 0.0
@@ -318,7 +319,7 @@ class RigService:
         self.rig.start()
         # the run's rig time starts at the next sample the rig produces
         run.t_start_s = math.nan
-        self._page = []
+        self._flush_page()
         self._page_wall = time.monotonic()
         self._last_block_wall = time.monotonic()
         return self.snapshot()
@@ -367,6 +368,7 @@ class RigService:
             block = self._trim_to_duration(run, block)
             self._on_run_block(run, block)
         self._page.append(block)
+        self._page_times.append(time.time())
         if now - self._page_wall >= self.page_interval_s:
             self._flush_page()
             self._page_wall = now
@@ -423,7 +425,9 @@ class RigService:
             k: np.concatenate([b.columns[k] for b in self._page])
             for k in ("t_s", "position_m", "voltage_v", "friction_n", "amplitude_m", "target_m")
         }
+        times = self._page_times
         self._page = []
+        self._page_times = []
         n = cols["t_s"].size
         stride = max(1, math.ceil(n / self.page_points))
         sl = slice(None, None, stride)
@@ -431,6 +435,8 @@ class RigService:
         page = Page(
             run_id=run.run_id if run is not None and self.machine.state in ACTIVE else None,
             decimation=stride,
+            produced_at=times[-1] if times else 0.0,
+            oldest_at=times[0] if times else 0.0,
             columns={
                 "t_s": _round(cols["t_s"][sl], 6),
                 "position_um": _round(cols["position_m"][sl] * 1e6, 4),
