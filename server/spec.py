@@ -41,6 +41,15 @@ class InterlockLimits(BaseModel):
     link_timeout_s: float = Field(
         0.5, gt=0, le=30, description="trip when no samples arrive for longer, s"
     )
+    friction_mu_limit: float | None = Field(
+        None, gt=0, le=5, description="friction cut-off: trip when mu stays above this, -"
+    )
+    friction_mu_hold_s: float = Field(
+        10.0, gt=0, le=86400, description="friction cut-off: for longer than this, s"
+    )
+    friction_mu_spike: float | None = Field(
+        None, gt=0, le=5, description="friction cut-off: trip at once when mu jumps above, -"
+    )
 
 
 class SimulationOptions(BaseModel):

@@ -7,12 +7,14 @@ sample time, so they behave the same at any simulation speed.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from server.devices.rig import RigHealth, SampleBlock
+from server.runs.cycles import CycleMetrics
 from server.spec import TestSpec
 
 
@@ -34,6 +36,7 @@ class Interlocks:
         self.t_start_s = t_start_s
         self._sat_since: float | None = None
         self._band_since: float | None = None
+        self._mu_since: float | None = None
 
     @staticmethod
     def arm(spec: TestSpec, health: RigHealth, bus_voltage_v: float) -> Trip | None:
@@ -116,6 +119,44 @@ class Interlocks:
                     "t_s": end,
                 },
             )
+        return None
+
+    def check_cycles(self, rows: list[CycleMetrics]) -> Trip | None:
+        """Friction cut-offs on the per-cycle friction coefficient, after ramp + settle.
+
+        ``friction_mu_spike``: trip on the first cycle above it. ``friction_mu_limit``: trip
+        when mu stays above it for longer than ``friction_mu_hold_s``.
+        """
+        lim = self.lim
+        if lim.friction_mu_limit is None and lim.friction_mu_spike is None:
+            return None
+        settle_end = self.spec.ramp_s + lim.settle_s
+        for r in rows:
+            if r.t_s < settle_end or not math.isfinite(r.friction_coefficient):
+                continue
+            mu = r.friction_coefficient
+            if lim.friction_mu_spike is not None and mu > lim.friction_mu_spike:
+                return Trip(
+                    "friction_spike",
+                    {"friction_coefficient": mu, "spike": lim.friction_mu_spike, "t_s": r.t_s},
+                )
+            if lim.friction_mu_limit is None:
+                continue
+            if mu > lim.friction_mu_limit:
+                if self._mu_since is None:
+                    self._mu_since = r.t_s
+                if r.t_s - self._mu_since > lim.friction_mu_hold_s:
+                    return Trip(
+                        "friction_cutoff",
+                        {
+                            "friction_coefficient": mu,
+                            "limit": lim.friction_mu_limit,
+                            "above_for_s": r.t_s - self._mu_since,
+                            "t_s": r.t_s,
+                        },
+                    )
+            else:
+                self._mu_since = None
         return None
 
     def link_timeout(self, silent_for_s: float) -> Trip | None:

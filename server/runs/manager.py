@@ -403,7 +403,7 @@ class RigService:
                     self.latest = rows[-1].as_dict()
                 for row in rows:
                     self.publish(Cycle(run_id=run.run_id, metrics=row.as_dict()))
-            trip = self._interlocks.check(block)
+            trip = self._interlocks.check(block) or self._interlocks.check_cycles(rows)
             if trip is not None:
                 self.rig.stop()
                 self._trip(trip)
