@@ -27,6 +27,7 @@ from server.devices.rig import Rig
 from server.hub import Hub
 from server.messages import Heartbeat
 from server.runs.manager import RigService, RunRecorder
+from server.scheduling.queue import MemoryStore, Queue, QueueStore
 
 log = logging.getLogger("hfrr.app")
 
@@ -103,15 +104,23 @@ def create_app(
             bus_voltage_v=settings.bus_voltage_v,
         )
         service.start_worker()
+        queue = Queue(
+            _queue_store(recorder),
+            service,
+            auto_confirm=settings.rig == "sim" and settings.sim_auto_confirm,
+        )
+        extras["queue"] = queue
         app.state.hfrr = AppState(settings, auth, hub, service, extras)
         beat = asyncio.create_task(_heartbeats(service, hub, publish))
+        runner = asyncio.create_task(queue.run_forever())
         _announce(settings, tokens.operator if tokens else None)
         try:
             yield
         finally:
-            beat.cancel()
-            with contextlib.suppress(BaseException):
-                await beat
+            for task in (runner, beat):
+                task.cancel()
+                with contextlib.suppress(BaseException):
+                    await task
             await asyncio.to_thread(service.shutdown)
             close = getattr(recorder, "close", None)
             if callable(close):
@@ -161,6 +170,15 @@ def _mount_extra_routes(app: FastAPI) -> None:
                 raise
             continue
         mod.include(app)
+
+
+def _queue_store(recorder: RunRecorder) -> QueueStore:
+    """The queue persists in the run database when there is one."""
+    make = getattr(recorder, "queue_store", None)
+    if callable(make):
+        store: QueueStore = make()
+        return store
+    return MemoryStore()
 
 
 def _default_recorder(settings: Settings) -> RunRecorder:

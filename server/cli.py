@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import socket
 import sys
 from collections.abc import Sequence
@@ -184,6 +185,70 @@ def _cmd_dsp_emulator(args: argparse.Namespace) -> int:
     return run_from_args(args)
 
 
+def _add_queue(sub: argparse._SubParsersAction) -> None:
+    q = sub.add_parser("queue", help="add to / list the queue of a running server")
+    qsub = q.add_subparsers(dest="queue_command", required=True)
+    for name in ("add", "list"):
+        p = qsub.add_parser(name)
+        p.add_argument("--url", default=os.environ.get("HFRR_URL", "http://127.0.0.1:8000"))
+        p.add_argument(
+            "--token", default=os.environ.get("HFRR_TOKEN"), help="operator token (HFRR_TOKEN)"
+        )
+        if name == "add":
+            p.add_argument("--recipe", help="recipe name, e.g. iso-12156-1")
+            p.add_argument("--condition", default="0", help="condition index or 'all'")
+            p.add_argument("--spec", help="a TestSpec as JSON, or @FILE")
+            p.add_argument("--sample", dest="sample_label")
+            p.add_argument("--specimen", dest="specimen_label")
+            p.add_argument("--operator")
+
+
+def _cmd_queue(args: argparse.Namespace) -> int:
+    import httpx
+
+    headers = {"Authorization": f"Bearer {args.token}"} if args.token else {}
+    try:
+        with httpx.Client(base_url=args.url, headers=headers, timeout=10.0) as c:
+            if args.queue_command == "list":
+                r = c.get("/api/queue")
+            else:
+                body: dict[str, object] = {}
+                if args.spec:
+                    text = (
+                        Path(args.spec[1:]).read_text() if args.spec.startswith("@") else args.spec
+                    )
+                    body["spec"] = json.loads(text)
+                if args.recipe:
+                    body["recipe"] = args.recipe
+                    body["condition"] = "all" if args.condition == "all" else int(args.condition)
+                for key in ("sample_label", "specimen_label", "operator"):
+                    if getattr(args, key):
+                        body[key] = getattr(args, key)
+                r = c.post("/api/queue", json=body)
+    except (httpx.HTTPError, OSError, ValueError) as exc:
+        print(f"hfrr queue: {exc}", file=sys.stderr)
+        return 2
+    if r.status_code >= 400:
+        print(f"hfrr queue: HTTP {r.status_code}: {r.text}", file=sys.stderr)
+        return 2
+    data = r.json()
+    for item in data.get("items", []):
+        spec = item["spec"]
+        drive = (
+            f"{spec['frequency_hz']:g} Hz {spec['amplitude_um']:g} um "
+            f"{spec['normal_force_n']:g} N {spec['duration_s']:g} s"
+        )
+        labels = f"{spec.get('recipe') or '-'}  {spec.get('sample_label') or ''}"
+        outcome = item.get("outcome") or ""
+        print(
+            f"{item['id']}  {item['status']:<18} {spec['controller']:<9} "
+            f"{drive}  {labels}  {outcome}"
+        )
+    if data.get("paused"):
+        print("(queue paused)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="hfrr", description="HFRR Dashboard")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -194,6 +259,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--report", type=Path, default=Path("docs/validation.md"), help="markdown report path"
     )
     _add_serve(sub)
+    _add_queue(sub)
     e = sub.add_parser("dsp-emulator", help="emulate the rig's DSP behind the serial protocol")
     try:
         from server.devices.dsp_emulator import configure_parser
@@ -211,6 +277,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "validate": _cmd_validate,
         "serve": _cmd_serve,
         "dsp-emulator": _cmd_dsp_emulator,
+        "queue": _cmd_queue,
     }
     return handlers[args.command](args)
 

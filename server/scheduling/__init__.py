@@ -1,0 +1,1 @@
+"""Test scheduling: plans from recipes, the persistent queue and its runner."""

@@ -1,0 +1,229 @@
+"""The test queue: ordered items, persisted by a store, executed one at a time.
+
+Item statuses: ``queued`` -> (``awaiting_operator`` -> ``confirmed``) -> ``running`` ->
+``done`` (with the run's outcome). ``removed`` items leave the queue. An item found
+``running`` at startup (the server died during its run) becomes ``interrupted`` and is never
+started again by itself. On real hardware every item waits in ``awaiting_operator`` until
+``confirm`` (new specimens mounted); with the simulated rig items may confirm themselves.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import secrets
+import threading
+import time
+from typing import Any, Literal, Protocol
+
+from pydantic import BaseModel, Field
+
+from server.runs.manager import Busy, Latched, RigService, StorageError
+from server.runs.state import RunState
+from server.spec import TestSpec
+
+log = logging.getLogger("hfrr.queue")
+
+Status = Literal[
+    "queued", "awaiting_operator", "confirmed", "running", "done", "removed", "interrupted"
+]
+WAITING = ("queued", "awaiting_operator", "confirmed")
+
+
+class QueueItem(BaseModel):
+    """One queued test."""
+
+    id: str
+    position: float
+    spec: TestSpec
+    status: Status = "queued"
+    run_id: str | None = None
+    outcome: str | None = None
+    created_at: float = Field(default_factory=time.time)
+    created_by: str | None = None
+    confirmed_by: str | None = None
+    note: str | None = None
+
+
+class QueueStore(Protocol):
+    """Persistence of queue items and the paused flag."""
+
+    def load(self) -> list[QueueItem]: ...
+
+    def save(self, item: QueueItem) -> None: ...
+
+    def paused(self) -> bool: ...
+
+    def set_paused(self, paused: bool) -> None: ...
+
+
+class MemoryStore:
+    """A store that forgets everything at exit (tests, ``hfrr batch``)."""
+
+    def __init__(self) -> None:
+        self.items: dict[str, QueueItem] = {}
+        self._paused = False
+
+    def load(self) -> list[QueueItem]:
+        return [i.model_copy() for i in self.items.values()]
+
+    def save(self, item: QueueItem) -> None:
+        self.items[item.id] = item.model_copy()
+
+    def paused(self) -> bool:
+        return self._paused
+
+    def set_paused(self, paused: bool) -> None:
+        self._paused = paused
+
+
+class QueueError(ValueError):
+    """A queue command that cannot be done (unknown item, wrong status)."""
+
+
+class Queue:
+    """Queue operations (thread-safe) and the runner that feeds the rig service."""
+
+    def __init__(self, store: QueueStore, service: RigService, *, auto_confirm: bool) -> None:
+        self.store = store
+        self.service = service
+        self.auto_confirm = auto_confirm
+        self._lock = threading.Lock()
+        self.items: dict[str, QueueItem] = {i.id: i for i in store.load()}
+        for item in self.items.values():
+            if item.status == "running":
+                item.status = "interrupted"
+                item.note = "the server stopped during this item's run; not restarted"
+                store.save(item)
+        self.current: str | None = None
+
+    # -- operations ---------------------------------------------------------------------
+    def listing(self) -> list[QueueItem]:
+        with self._lock:
+            return sorted(
+                (i for i in self.items.values() if i.status != "removed"),
+                key=lambda i: (i.status not in WAITING and i.status != "running", i.position),
+            )
+
+    def waiting(self) -> list[QueueItem]:
+        return [i for i in self.listing() if i.status in WAITING]
+
+    def add(self, specs: list[TestSpec], by: str) -> list[QueueItem]:
+        with self._lock:
+            top = max((i.position for i in self.items.values()), default=0.0)
+            out = []
+            for n, spec in enumerate(specs, start=1):
+                item = QueueItem(
+                    id=secrets.token_hex(6), position=top + n, spec=spec, created_by=by
+                )
+                self.items[item.id] = item
+                self.store.save(item)
+                out.append(item)
+            return out
+
+    def _get(self, item_id: str) -> QueueItem:
+        item = self.items.get(item_id)
+        if item is None or item.status == "removed":
+            raise KeyError(item_id)
+        return item
+
+    def remove(self, item_id: str) -> QueueItem:
+        with self._lock:
+            item = self._get(item_id)
+            if item.status == "running":
+                raise QueueError("the item is running; stop the run instead")
+            item.status = "removed"
+            self.store.save(item)
+            return item
+
+    def reorder(self, ids: list[str]) -> list[QueueItem]:
+        """Put the waiting items in the order of ``ids`` (all waiting items, exactly once)."""
+        with self._lock:
+            waiting = {i.id for i in self.items.values() if i.status in WAITING}
+            if set(ids) != waiting or len(ids) != len(waiting):
+                raise QueueError("reorder needs every waiting item id exactly once")
+            for pos, item_id in enumerate(ids, start=1):
+                item = self.items[item_id]
+                item.position = float(pos)
+                self.store.save(item)
+        return self.listing()
+
+    def confirm(self, item_id: str, by: str) -> QueueItem:
+        with self._lock:
+            item = self._get(item_id)
+            if item.status not in ("awaiting_operator", "queued"):
+                raise QueueError(f"item is {item.status}; only waiting items can be confirmed")
+            item.status = "confirmed"
+            item.confirmed_by = by
+            self.store.save(item)
+            return item
+
+    @property
+    def paused(self) -> bool:
+        return self.store.paused()
+
+    def set_paused(self, paused: bool) -> None:
+        self.store.set_paused(paused)
+
+    # -- runner -------------------------------------------------------------------------
+    def step(self) -> None:
+        """Advance the queue once: finish the current item, start or prepare the next one."""
+        svc = self.service
+        state = svc.machine.state
+        with self._lock:
+            if self.current is not None:
+                item = self.items[self.current]
+                run = svc.run
+                if state in (RunState.STARTING, RunState.RUNNING):
+                    return
+                item.status = "done"
+                item.outcome = run.state.value if run and run.run_id == item.run_id else state
+                self.store.save(item)
+                self.current = None
+            if self.paused or state in (RunState.STARTING, RunState.RUNNING, RunState.TRIPPED):
+                return
+            waiting = sorted(
+                (i for i in self.items.values() if i.status in WAITING), key=lambda i: i.position
+            )
+            if not waiting:
+                return
+            head = waiting[0]
+            if head.status == "queued":
+                if not self.auto_confirm:
+                    head.status = "awaiting_operator"
+                    self.store.save(head)
+                    return
+                head.status = "confirmed"
+                head.confirmed_by = "auto (simulated rig)"
+            if head.status != "confirmed":
+                return
+            try:
+                snap = svc.command("start", spec=head.spec, by=f"queue:{head.id}").result(10)
+            except (Busy, Latched):
+                return
+            except (StorageError, ValueError, RuntimeError) as exc:
+                head.status = "done"
+                head.outcome = "refused"
+                head.note = str(exc)
+                self.store.save(head)
+                return
+            head.status = "running"
+            head.run_id = (snap.get("run") or {}).get("run_id")
+            self.store.save(head)
+            self.current = head.id
+
+    async def run_forever(self, every_s: float = 0.2) -> None:
+        while True:
+            try:
+                await asyncio.to_thread(self.step)
+            except Exception:
+                log.exception("queue step failed")
+            await asyncio.sleep(every_s)
+
+    def snapshot(self) -> dict[str, Any]:
+        return {
+            "paused": self.paused,
+            "auto_confirm": self.auto_confirm,
+            "current": self.current,
+            "items": [i.model_dump(mode="json") for i in self.listing()],
+        }

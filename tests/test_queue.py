@@ -1,0 +1,110 @@
+"""The test queue and recipes through the REST API and the CLI, on a real server."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from typing import Any
+
+import pytest
+
+from server.recipes import load_builtin_recipes
+from server.scheduling.plan import QueueRequest, expand, recipe_spec
+from tests.conftest import Server, wait_for
+
+SHORT = {
+    "controller": "dac",
+    "frequency_hz": 50,
+    "amplitude_um": 200,
+    "ramp_s": 0.2,
+    "duration_s": 1.0,
+}
+
+
+def test_recipe_to_spec() -> None:
+    recipes = load_builtin_recipes()
+    iso = recipe_spec(recipes["iso-12156-1"], 0, sample_label="fuel A")
+    assert (iso.frequency_hz, iso.amplitude_um, iso.duration_s) == (50.0, 500.0, 4500.0)
+    assert iso.normal_force_n == pytest.approx(1.96133)
+    assert iso.recipe == "iso-12156-1" and iso.sample_label == "fuel A"
+    grid = expand(QueueRequest(recipe="paper-table-iii", condition="all"), recipes)
+    assert len(grid) == 16
+    assert {(s.frequency_hz, s.amplitude_um) for s in grid} == {
+        (f, a) for f in (30.0, 40.0, 50.0, 60.0) for a in (100.0, 150.0, 200.0, 250.0)
+    }
+    with pytest.raises(ValueError):
+        QueueRequest(recipe="iso-12156-1", spec=SHORT)  # type: ignore[arg-type]
+
+
+def queue(s: Server) -> dict[str, Any]:
+    with s.op() as c:
+        return c.get("/api/queue").json()
+
+
+def test_batch_runs_in_order_with_reorder_and_remove(server: Server) -> None:
+    with server.op() as c:
+        assert c.post("/api/queue/pause").json()["paused"] is True
+        batch = [
+            {"spec": {**SHORT, "amplitude_um": a}, "sample_label": f"s{a}"}
+            for a in (100, 150, 200, 250)
+        ]
+        r = c.post("/api/queue", json=batch)
+        assert r.status_code == 200, r.text
+        ids = [i["id"] for i in r.json()["added"]]
+        assert c.delete(f"/api/queue/{ids[1]}").status_code == 200  # remove the 150 um one
+        order = [ids[3], ids[0], ids[2]]
+        assert c.post("/api/queue/reorder", json={"ids": order}).status_code == 200
+        assert c.post("/api/queue/reorder", json={"ids": ids}).status_code == 422
+        assert c.delete("/api/queue/nope").status_code == 404
+        assert [i["id"] for i in queue(server)["items"]] == order
+        c.post("/api/queue/resume")
+    done = wait_for(
+        lambda: (q := queue(server)) and all(i["status"] == "done" for i in q["items"]) and q,
+        timeout=60,
+    )
+    assert [i["id"] for i in done["items"]] == order
+    assert [i["outcome"] for i in done["items"]] == ["completed"] * 3
+    run_ids = [i["run_id"] for i in done["items"]]
+    assert len(set(run_ids)) == 3
+    # runs happened in queue order: run ids carry the start time; events tell the order
+    with server.op() as c:
+        events = c.get("/api/events", params={"limit": 1000}).json()
+    starts = [e["run_id"] for e in events if e["type"] == "state" and e["to"] == "starting"]
+    assert starts[-3:] == run_ids
+
+
+def test_queue_needs_operator_and_validates(server: Server) -> None:
+    with server.client(server.viewer) as v:
+        assert v.get("/api/queue").status_code == 200
+        assert v.post("/api/queue", json={"spec": SHORT}).status_code == 403
+    with server.op() as c:
+        r = c.post("/api/queue", json={"recipe": "no-such-recipe"})
+        assert r.status_code == 422 and "recipe" in r.text
+        r = c.post("/api/queue", json={"spec": {**SHORT, "frequency_hz": 999}})
+        assert r.status_code == 422 and "frequency_hz" in r.text
+        r = c.post("/api/queue", json={"recipe": "paper-table-iii", "condition": 99})
+        assert r.status_code == 422
+
+
+def test_cli_queue_add_and_list(server: Server) -> None:
+    base = [sys.executable, "-m", "server.cli", "queue"]
+    common = ["--url", server.base, "--token", server.operator]
+    with server.op() as c:
+        c.post("/api/queue/pause")
+    out = subprocess.run(
+        [*base, "add", *common, "--spec", json.dumps(SHORT), "--sample", "cli"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode == 0, out.stderr
+    out = subprocess.run([*base, "list", *common], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and "cli" in out.stdout and "queued" in out.stdout
+    bad = subprocess.run(
+        [*base, "add", "--url", server.base, "--token", "wrong", "--spec", json.dumps(SHORT)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert bad.returncode == 2 and "401" in bad.stderr
