@@ -81,26 +81,29 @@ class _Gains(BaseModel):
 
 
 class PIGains(_Gains):
-    """Position PI, eq. (13). Tuned at Table IV (30 Hz / 100 um / 6 N), see docs/validation.md."""
+    """Position PI, eq. (13). Defaults: tuned at Table IV (30 Hz / 100 um / 6 N) by
+    ``server.tuning`` (docs/validation.md)."""
 
-    kp: float = Field(3.0e4, ge=0, le=1e9, description="proportional gain, V/m")
-    ki: float = Field(1.0e6, ge=0, le=1e12, description="integral gain, V/(m s)")
+    kp: float = Field(2.0e4, ge=0, le=1e9, description="proportional gain, V/m")
+    ki: float = Field(3.0e6, ge=0, le=1e12, description="integral gain, V/(m s)")
 
 
 class PRGains(_Gains):
-    """Proportional-resonant, eq. (14); the paper's analysis uses kp = 10 (section IV-A)."""
+    """Proportional-resonant, eq. (14); kp = 10 as in the paper's analysis (section IV-A),
+    ki from the sweep in ``server.tuning`` (docs/validation.md)."""
 
     kp: float = Field(10.0, ge=0, le=1e9, description="proportional gain, V/m")
-    ki: float = Field(1.0e4, ge=0, le=1e12, description="resonant gain, V/m")
+    ki: float = Field(5.0e4, ge=0, le=1e12, description="resonant gain, V/m")
 
 
 class DACGains(_Gains):
-    """Direct Amplitude Control, eq. (15). Tuned at Table IV, see docs/validation.md."""
+    """Direct Amplitude Control, eq. (15). Defaults: tuned at Table IV by ``server.tuning``
+    (docs/validation.md)."""
 
     kp: float = Field(5.0e3, ge=0, le=1e9, description="amplitude proportional gain, V/m")
-    ki: float = Field(5.0e5, ge=0, le=1e12, description="amplitude integral gain, V/(m s)")
-    kpb: float = Field(1.0e4, ge=0, le=1e9, description="offset proportional gain, V/m")
-    kib: float = Field(1.0e5, ge=0, le=1e12, description="offset integral gain, V/(m s)")
+    ki: float = Field(7.0e5, ge=0, le=1e12, description="amplitude integral gain, V/(m s)")
+    kpb: float = Field(3.0e3, ge=0, le=1e9, description="offset proportional gain, V/m")
+    kib: float = Field(3.0e4, ge=0, le=1e12, description="offset integral gain, V/(m s)")
 
 
 class OpenLoopGains(_Gains):

@@ -1,0 +1,128 @@
+"""Speed of the simulated rig: control samples per second of plant + DAC on one core.
+
+Closed loop at 50 Hz / 200 µm / 6 N (Table I plant, LuGre friction, 10 kHz, 0.5 µm encoder):
+
+* compiled kernel (``server.devices.kernel.run_block`` via :class:`Simulation`): after a
+  warm-up (numba compilation / cache load and the start transient), ``--duration`` s of
+  simulated time in one block, repeated ``--repeats`` times on the same running simulation;
+  the best repeat counts;
+* reference: a straightforward ``scipy.integrate.solve_ivp`` loop over ``--ivp-horizon`` s
+  from rest: per control period the encoder quantises the position
+  (``server.devices.kernel.quantise``), the DAC is stepped in Python
+  (``Controller.step(k, x_meas)``), u is clipped to the bus and held while RK45
+  (rtol 1e-6, atol 1e-9 m / 1e-6 m/s / 1e-6 A / 1e-9 m) integrates
+  ``server.devices.plant.rhs_vector`` over the period.
+
+The ratio compares the cost per control sample. Both solve the same loop: the script also
+prints the largest position difference between them over the reference horizon.
+
+Run: ``.venv/bin/python bench/sim_speed.py``. The process is pinned to one CPU when the OS
+allows it. The last line is ``samples_per_s=<number> ratio_vs_solve_ivp=<number>``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from server.controllers.base import ControllerKind
+from server.devices.kernel import OUT_X, quantise
+from server.devices.plant import X_SIZE, rhs_vector
+from server.simulate import SimulationSpec, build_simulation
+
+#: Absolute tolerances of the reference per state (x m, v m/s, i A, z m).
+IVP_ATOL = np.array([1e-9, 1e-6, 1e-6, 1e-9])
+IVP_RTOL = 1e-6
+
+
+def _spec(duration_s: float) -> SimulationSpec:
+    return SimulationSpec(
+        controller=ControllerKind.DAC,
+        frequency_hz=50.0,
+        amplitude_um=200.0,
+        normal_force_n=6.0,
+        duration_s=duration_s,
+    )
+
+
+def kernel_rate(duration_s: float, repeats: int, warmup_s: float = 0.5) -> float:
+    """Best control samples per second (wall clock) of the compiled closed loop."""
+    sim = build_simulation(_spec(duration_s))
+    period = sim.rig.control_period_s
+    sim.run(round(warmup_s / period))
+    n = round(duration_s / period)
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        block = sim.run(n)
+        dt = time.perf_counter() - t0
+        if block.n != n:
+            raise RuntimeError(f"kernel run tripped after {block.n} of {n} samples")
+        best = min(best, dt)
+    return n / best
+
+
+def kernel_positions(horizon_s: float) -> np.ndarray:
+    """True position (m) per control sample of the kernel from rest over ``horizon_s``."""
+    sim = build_simulation(_spec(horizon_s))
+    return sim.run(round(horizon_s / sim.rig.control_period_s)).data[OUT_X].copy()
+
+
+def solve_ivp_run(horizon_s: float) -> tuple[float, np.ndarray]:
+    """The reference loop from rest: (samples per second, true position per sample in m)."""
+    sim = build_simulation(_spec(horizon_s))
+    ctrl = sim.controller
+    pp = sim.pp
+    lam = sim.friction_levels(0.0)[0]
+    period = sim.rig.control_period_s
+    vbus = sim.rig.bus_voltage_v
+    enc = sim.rig.encoder_resolution_m
+    n = round(horizon_s / period)
+    y = np.zeros(X_SIZE)
+    xs = np.empty(n)
+    t0 = time.perf_counter()
+    for k in range(n):
+        xs[k] = y[0]
+        xm = quantise(float(y[0]), enc)
+        u = min(max(ctrl.step(k, xm), -vbus), vbus)
+        sol = solve_ivp(
+            lambda _t, yy, u=u: rhs_vector(pp, lam, u, yy),
+            (k * period, (k + 1) * period),
+            y,
+            method="RK45",
+            rtol=IVP_RTOL,
+            atol=IVP_ATOL,
+        )
+        if not sol.success:
+            raise RuntimeError(f"solve_ivp failed at sample {k}: {sol.message}")
+        y = sol.y[:, -1]
+    dt = time.perf_counter() - t0
+    return n / dt, xs
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Measure and print; the last line is the machine-readable summary."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=3.0, help="kernel block, s simulated")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--ivp-horizon", type=float, default=0.2, help="reference horizon, s")
+    args = ap.parse_args(argv)
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    rate = kernel_rate(args.duration, args.repeats)
+    ivp_rate, x_ivp = solve_ivp_run(args.ivp_horizon)
+    x_kernel = kernel_positions(args.ivp_horizon)
+    dev = float(np.max(np.abs(x_ivp - x_kernel)))
+    print(f"kernel: {rate:.4g} control samples/s ({rate * 1e-4:.4g}x real time at 10 kHz)")
+    print(f"solve_ivp RK45 + Python DAC: {ivp_rate:.4g} samples/s over {args.ivp_horizon:g} s")
+    print(f"max |x_kernel - x_solve_ivp| over that horizon: {dev * 1e6:.3g} µm")
+    print(f"samples_per_s={rate:.0f} ratio_vs_solve_ivp={rate / ivp_rate:.0f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
