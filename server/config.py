@@ -32,3 +32,6 @@ class Settings(BaseSettings):
     bus_voltage_v: float = Field(42.0, gt=0, le=100)
     database_url: str | None = Field(None, description="SQLAlchemy URL; default SQLite in data_dir")
     sim_auto_confirm: bool = True
+    min_free_mb: float = Field(
+        200.0, ge=0, description="free disk kept beyond a run's expected raw data, MB"
+    )

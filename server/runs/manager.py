@@ -389,6 +389,11 @@ class RigService:
 
     def _on_run_block(self, run: RunRecord, block: SampleBlock) -> None:
         assert self._interlocks is not None and self._cycles is not None
+        storage_error = getattr(self.recorder, "error", None)
+        if storage_error:  # the run could not be kept: end it safely and visibly
+            self.rig.stop()
+            self._end(RunState.FAILED, reason="storage_error", values={"error": storage_error})
+            return
         if block.n:
             run.samples += block.n
             run.elapsed_s = float(block.columns["t_s"][-1]) - run.t_start_s

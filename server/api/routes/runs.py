@@ -1,0 +1,244 @@
+"""The run log: list, detail, CSV / JSON exports and deletion of recorded runs.
+
+Reads need the viewer token, deletion the operator token. Handlers are plain ``def``: the
+database and file work runs in the threadpool, never on the event loop. CSV exports stream
+(constant memory, any run length) and may be taken while the run is still going.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import logging
+import math
+from datetime import UTC, date, datetime, timedelta
+from enum import StrEnum
+from typing import Annotated, Any
+
+from fastapi import APIRouter, FastAPI, HTTPException, Query, Request, status
+from fastapi.responses import StreamingResponse
+
+from server.api.deps import Operator, StateDep, Viewer
+from server.auth import Principal
+from server.runs.state import ACTIVE
+from server.storage.db import RunFilter
+from server.storage.export import (
+    cycles_columns,
+    describe_run,
+    iter_cycles_csv,
+    iter_samples_csv,
+)
+from server.storage.recorder import RunInProgress, StorageRecorder, UnknownRun
+
+router = APIRouter(prefix="/api/runs", tags=["runs"])
+#: (starlette renamed the constant; the number is what clients see)
+HTTP_422 = 422
+audit = logging.getLogger("hfrr.audit")
+
+
+class Outcome(StrEnum):
+    """How a run ended (or ``starting``/``running`` while it goes)."""
+
+    STARTING = "starting"
+    RUNNING = "running"
+    COMPLETED = "completed"
+    STOPPED = "stopped"
+    ABORTED = "aborted"
+    TRIPPED = "tripped"
+    FAILED = "failed"
+    INTERRUPTED = "interrupted"
+
+
+def include(app: FastAPI) -> None:
+    """Mount the run-log routes (called by ``server.app``)."""
+    app.include_router(router)
+
+
+def _store(st: StateDep) -> StorageRecorder:
+    rec = st.extras.get("recorder")
+    if not isinstance(rec, StorageRecorder):
+        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, "no run log on this server")
+    return rec
+
+
+def _parse_when(text: str | None, name: str, *, end: bool) -> float | None:
+    """ISO date (whole day, UTC), ISO datetime (naive = UTC) or unix seconds -> unix s.
+    For ``until`` a date means "through the end of that day"."""
+    if text is None:
+        return None
+    try:
+        seconds = float(text)
+    except ValueError:
+        seconds = math.nan
+    if math.isfinite(seconds):
+        return seconds
+    try:
+        if len(text) == 10:
+            d = date.fromisoformat(text)
+            dt = datetime(d.year, d.month, d.day, tzinfo=UTC)
+            if end:
+                dt += timedelta(days=1)
+        else:
+            dt = datetime.fromisoformat(text.replace("Z", "+00:00"))
+            if dt.tzinfo is None:
+                dt = dt.replace(tzinfo=UTC)
+    except ValueError:
+        raise HTTPException(
+            HTTP_422,
+            f"{name}: expected an ISO date (2024-05-31), datetime or unix seconds, got {text!r}",
+        ) from None
+    return dt.timestamp()
+
+
+def _row(rec: StorageRecorder, run_id: str) -> Any:
+    row = rec.db.get_run(run_id)
+    if row is None and rec.is_recording(run_id):
+        # started a moment ago: its row is queued to the writer; wait for it
+        try:
+            rec.flush(10.0)
+        except concurrent.futures.TimeoutError as exc:
+            raise HTTPException(
+                status.HTTP_503_SERVICE_UNAVAILABLE, "the run log writer did not answer"
+            ) from exc
+        row = rec.db.get_run(run_id)
+    if row is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no run {run_id!r}")
+    return row
+
+
+def _live_size(rec: StorageRecorder, run_id: str, info: dict[str, Any]) -> None:
+    if rec.is_recording(run_id):
+        info["live"] = True
+        path = rec.raw_path(run_id)
+        if path.exists():
+            info["size_bytes"] = path.stat().st_size
+    else:
+        info["live"] = False
+
+
+@router.get("", summary="Recorded runs, newest first (paging and filters)")
+def list_runs(
+    st: StateDep,
+    _: Viewer,
+    limit: Annotated[int, Query(ge=1, le=1000, description="page size")] = 50,
+    offset: Annotated[int, Query(ge=0, description="runs to skip")] = 0,
+    outcome: Annotated[Outcome | None, Query(description="how the run ended")] = None,
+    since: Annotated[
+        str | None, Query(description="started at or after (ISO date/datetime, UTC, or unix s)")
+    ] = None,
+    until: Annotated[
+        str | None, Query(description="started before (same forms; a date includes that day)")
+    ] = None,
+    operator: Annotated[str | None, Query(max_length=100)] = None,
+    sample: Annotated[str | None, Query(max_length=200, description="sample label")] = None,
+    rig: Annotated[str | None, Query(max_length=40, description="rig id")] = None,
+) -> dict[str, Any]:
+    rec = _store(st)
+    flt = RunFilter(
+        outcome=outcome.value if outcome else None,
+        since=_parse_when(since, "since", end=False),
+        until=_parse_when(until, "until", end=True),
+        operator=operator,
+        sample=sample,
+        rig=rig,
+    )
+    total, rows = rec.db.list_runs(flt, limit, offset)
+    runs = []
+    for row in rows:
+        info = describe_run(row)
+        _live_size(rec, row.id, info)
+        runs.append(info)
+    return {"total": total, "limit": limit, "offset": offset, "runs": runs}
+
+
+@router.get("/{run_id}", summary="One run: spec, summary, events, size on disk")
+def get_run(run_id: str, st: StateDep, _: Viewer) -> dict[str, Any]:
+    rec = _store(st)
+    info = describe_run(_row(rec, run_id), detail=True)
+    _live_size(rec, run_id, info)
+    info["events"] = rec.db.events(run_id)
+    info["cycles"] = rec.db.cycle_count(run_id)
+    return info
+
+
+def _csv_response(body: Any, filename: str) -> StreamingResponse:
+    return StreamingResponse(
+        body,
+        media_type="text/csv; charset=utf-8; header=present",
+        headers={"Content-Disposition": f'attachment; filename="{filename}"'},
+    )
+
+
+@router.get("/{run_id}/cycles.csv", summary="Per-cycle metrics as CSV")
+def cycles_csv(run_id: str, st: StateDep, _: Viewer) -> StreamingResponse:
+    rec = _store(st)
+    row = _row(rec, run_id)
+    body = iter_cycles_csv(rec.db, row, live=rec.is_recording(run_id))
+    return _csv_response(body, f"{run_id}-cycles.csv")
+
+
+@router.get("/{run_id}/cycles", summary="Per-cycle metrics, columnar JSON (for plots)")
+def cycles_json(
+    run_id: str,
+    st: StateDep,
+    _: Viewer,
+    max_points: Annotated[
+        int | None, Query(ge=2, le=1_000_000, description="keep every k-th cycle")
+    ] = None,
+) -> dict[str, Any]:
+    rec = _store(st)
+    _row(rec, run_id)
+    return cycles_columns(rec.db, run_id, max_points)
+
+
+@router.get("/{run_id}/samples.csv", summary="Raw 10 kHz samples as CSV (streamed)")
+def samples_csv(
+    run_id: str,
+    st: StateDep,
+    _: Viewer,
+    decimate: Annotated[int, Query(ge=1, le=10_000_000, description="keep every N-th sample")] = 1,
+    start_s: Annotated[float | None, Query(ge=0, description="from t_s (inclusive), s")] = None,
+    end_s: Annotated[float | None, Query(gt=0, description="to t_s (exclusive), s")] = None,
+) -> StreamingResponse:
+    rec = _store(st)
+    if start_s is not None and end_s is not None and end_s <= start_s:
+        raise HTTPException(HTTP_422, "end_s must be greater than start_s")
+    row = _row(rec, run_id)
+    body = iter_samples_csv(
+        row,
+        rec.data_dir,
+        decimate=decimate,
+        start_s=start_s,
+        end_s=end_s,
+        live=rec.is_recording(run_id),
+    )
+    suffix = f"-every{decimate}" if decimate > 1 else ""
+    return _csv_response(body, f"{run_id}-samples{suffix}.csv")
+
+
+def _who(p: Principal, request: Request) -> str:
+    host = request.client.host if request.client else "?"
+    return f"{p.label}@{host}"
+
+
+@router.delete("/{run_id}", summary="Delete a run and its data (operator; 409 while running)")
+def delete_run(run_id: str, request: Request, st: StateDep, p: Operator) -> dict[str, Any]:
+    rec = _store(st)
+    svc = st.service
+    current = svc.run
+    if current is not None and current.run_id == run_id and svc.machine.state in ACTIVE:
+        raise HTTPException(status.HTTP_409_CONFLICT, f"run {run_id} is in progress")
+    who = _who(p, request)
+    try:
+        result = rec.delete(run_id, who)
+    except RunInProgress as exc:
+        raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from exc
+    except UnknownRun:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no run {run_id!r}") from None
+    except concurrent.futures.TimeoutError as exc:
+        raise HTTPException(
+            status.HTTP_503_SERVICE_UNAVAILABLE, "the run log writer did not answer"
+        ) from exc
+    event = result.pop("event")
+    svc.events.append(event)
+    audit.info("delete_run %s by %s", run_id, who)
+    return result

@@ -1,0 +1,258 @@
+"""The run database: engine set-up, migrations at open, and the queries of the run log.
+
+SQLite (the default, ``data_dir/runs.db``) runs in WAL mode with ``synchronous=FULL``: the
+web side reads while the writer thread commits, and a committed transaction survives a
+crash or power loss. pysqlite is switched to explicit ``BEGIN`` so DDL is transactional too
+(SQLAlchemy's documented recipe), which the migrations rely on. The SQL itself is SQLAlchemy
+Core, portable to PostgreSQL (``Settings.database_url``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy import (
+    Connection,
+    Engine,
+    create_engine,
+    delete,
+    event,
+    func,
+    insert,
+    select,
+    update,
+)
+from sqlalchemy.engine import Row
+
+from server.runs.cycles import CycleMetrics
+from server.storage import schema
+from server.storage.migrations import migrate
+
+
+def default_url(data_dir: Path) -> str:
+    """SQLite file ``runs.db`` in the data directory."""
+    return f"sqlite:///{(data_dir / 'runs.db').resolve()}"
+
+
+def make_engine(url: str) -> Engine:
+    """An engine for ``url``; SQLite gets WAL, FULL sync, a busy timeout, explicit BEGIN."""
+    if not url.startswith("sqlite"):
+        return create_engine(url, pool_pre_ping=True)
+    engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 30.0})
+
+    @event.listens_for(engine, "connect")
+    def _on_connect(dbapi_conn: Any, _record: Any) -> None:
+        dbapi_conn.isolation_level = None  # we emit BEGIN ourselves (transactional DDL)
+        cur = dbapi_conn.cursor()
+        cur.execute("PRAGMA journal_mode=WAL")
+        cur.execute("PRAGMA synchronous=FULL")
+        cur.execute("PRAGMA busy_timeout=30000")
+        cur.close()
+
+    @event.listens_for(engine, "begin")
+    def _on_begin(conn: Connection) -> None:
+        conn.exec_driver_sql("BEGIN")
+
+    return engine
+
+
+def clean_json(value: Any) -> Any:
+    """``value`` with non-finite floats replaced by None (strict JSON), recursively."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {str(k): clean_json(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [clean_json(v) for v in value]
+    return value
+
+
+def dumps(value: Any) -> str:
+    """Strict JSON text (NaN and inf become null) for a text column."""
+    return json.dumps(clean_json(value), default=str)
+
+
+@dataclass(frozen=True)
+class RunFilter:
+    """Filters of the run list; None means "any". Times are unix s, ``until`` exclusive."""
+
+    outcome: str | None = None
+    since: float | None = None
+    until: float | None = None
+    operator: str | None = None
+    sample: str | None = None
+    rig: str | None = None
+
+
+class RunDatabase:
+    """The run log's database; thread-safe (one engine, pooled connections)."""
+
+    def __init__(self, url: str) -> None:
+        self.url = url
+        self.engine = make_engine(url)
+        self.applied_migrations = migrate(self.engine)
+
+    def dispose(self) -> None:
+        self.engine.dispose()
+
+    def ping(self) -> None:
+        """Raise if the database cannot be reached."""
+        with self.engine.connect() as conn:
+            conn.exec_driver_sql("SELECT 1")
+
+    # -- reads --------------------------------------------------------------------------
+    def list_runs(self, flt: RunFilter, limit: int, offset: int) -> tuple[int, list[Row[Any]]]:
+        """(total matching, one page of rows newest first)."""
+        r = schema.runs
+        conds = []
+        if flt.outcome is not None:
+            conds.append(r.c.state == flt.outcome)
+        if flt.since is not None:
+            conds.append(r.c.started_at >= flt.since)
+        if flt.until is not None:
+            conds.append(r.c.started_at < flt.until)
+        if flt.operator is not None:
+            conds.append(r.c.operator == flt.operator)
+        if flt.sample is not None:
+            conds.append(r.c.sample_label == flt.sample)
+        if flt.rig is not None:
+            conds.append(r.c.rig_id == flt.rig)
+        with self.engine.connect() as conn:
+            total = conn.execute(select(func.count()).select_from(r).where(*conds)).scalar()
+            rows = conn.execute(
+                select(r)
+                .where(*conds)
+                .order_by(r.c.started_at.desc(), r.c.id.desc())
+                .limit(limit)
+                .offset(offset)
+            ).all()
+        return int(total or 0), list(rows)
+
+    def get_run(self, run_id: str) -> Row[Any] | None:
+        with self.engine.connect() as conn:
+            return conn.execute(select(schema.runs).where(schema.runs.c.id == run_id)).first()
+
+    def runs_in_states(self, states: Sequence[str]) -> list[Row[Any]]:
+        r = schema.runs
+        with self.engine.connect() as conn:
+            return list(conn.execute(select(r).where(r.c.state.in_(states))).all())
+
+    def events(self, run_id: str) -> list[dict[str, Any]]:
+        """The run's events in order, as recorded (the stored dict plus ``id``)."""
+        e = schema.events
+        with self.engine.connect() as conn:
+            rows = conn.execute(select(e).where(e.c.run_id == run_id).order_by(e.c.id)).all()
+        return [{"id": row.id, **json.loads(row.data_json)} for row in rows]
+
+    def log_events(self, limit: int = 200) -> list[dict[str, Any]]:
+        """The newest events not tied to a run (deletions, link changes), newest last."""
+        e = schema.events
+        with self.engine.connect() as conn:
+            rows = conn.execute(
+                select(e).where(e.c.run_id.is_(None)).order_by(e.c.id.desc()).limit(limit)
+            ).all()
+        return [{"id": row.id, **json.loads(row.data_json)} for row in reversed(rows)]
+
+    def cycle_count(self, run_id: str) -> int:
+        c = schema.cycles
+        with self.engine.connect() as conn:
+            n = conn.execute(select(func.count()).select_from(c).where(c.c.run_id == run_id))
+            return int(n.scalar() or 0)
+
+    def last_cycle_index(self, run_id: str) -> int | None:
+        c = schema.cycles
+        with self.engine.connect() as conn:
+            v = conn.execute(select(func.max(c.c.idx)).where(c.c.run_id == run_id)).scalar()
+        return None if v is None else int(v)
+
+    def cycle_page(
+        self, run_id: str, after_idx: int, limit: int, stride: int = 1
+    ) -> list[Row[Any]]:
+        """Cycles with ``idx > after_idx`` in order (every ``stride``-th index), at most
+        ``limit`` rows: keyset paging for constant-memory exports."""
+        c = schema.cycles
+        q = select(c.c.idx, *(c.c[name] for name in schema.CYCLE_FIELDS)).where(
+            c.c.run_id == run_id, c.c.idx > after_idx
+        )
+        if stride > 1:
+            q = q.where(c.c.idx % stride == 0)
+        with self.engine.connect() as conn:
+            return list(conn.execute(q.order_by(c.c.idx).limit(limit)).all())
+
+    def cycle_metrics(self, run_id: str) -> list[CycleMetrics]:
+        """Every stored cycle of a run (for a recovered run's summary)."""
+        out: list[CycleMetrics] = []
+        after = -1
+        while True:
+            page = self.cycle_page(run_id, after, 50_000)
+            if not page:
+                return out
+            for row in page:
+                vals = {
+                    name: math.nan if row[i + 1] is None else float(row[i + 1])
+                    for i, name in enumerate(schema.CYCLE_FIELDS)
+                }
+                out.append(CycleMetrics(index=int(row.idx), **vals))
+            after = int(page[-1].idx)
+
+    # -- writes (the recorder's writer thread, and recovery) ----------------------------
+    @staticmethod
+    def insert_run(conn: Connection, values: dict[str, Any]) -> None:
+        conn.execute(insert(schema.runs).values(**values))
+
+    @staticmethod
+    def update_run(conn: Connection, run_id: str, values: dict[str, Any]) -> None:
+        conn.execute(update(schema.runs).where(schema.runs.c.id == run_id).values(**values))
+
+    @staticmethod
+    def mark_error(conn: Connection, run_id: str, message: str) -> None:
+        """Record a storage error on a run (the first one is kept)."""
+        r = schema.runs
+        conn.execute(
+            update(r)
+            .where(r.c.id == run_id, r.c.storage_error.is_(None))
+            .values(storage_error=message)
+        )
+
+    @staticmethod
+    def insert_cycles(conn: Connection, run_id: str, rows: Iterable[CycleMetrics]) -> int:
+        params = [
+            {
+                "run_id": run_id,
+                "idx": r.index,
+                **{
+                    name: (v if math.isfinite(v := float(getattr(r, name))) else None)
+                    for name in schema.CYCLE_FIELDS
+                },
+            }
+            for r in rows
+        ]
+        if params:
+            conn.execute(insert(schema.cycles), params)
+        return len(params)
+
+    @staticmethod
+    def insert_events(conn: Connection, rows: Sequence[tuple[str | None, dict[str, Any]]]) -> None:
+        params = [
+            {
+                "run_id": run_id,
+                "at": float(ev.get("at") or 0.0),
+                "type": str(ev.get("type", "event"))[:20],
+                "by": None if ev.get("by") is None else str(ev["by"])[:200],
+                "data_json": dumps(ev),
+            }
+            for run_id, ev in rows
+        ]
+        if params:
+            conn.execute(insert(schema.events), params)
+
+    @staticmethod
+    def delete_run(conn: Connection, run_id: str) -> None:
+        conn.execute(delete(schema.cycles).where(schema.cycles.c.run_id == run_id))
+        conn.execute(delete(schema.events).where(schema.events.c.run_id == run_id))
+        conn.execute(delete(schema.runs).where(schema.runs.c.id == run_id))

@@ -1,0 +1,312 @@
+"""Exports of a run: samples and cycles as CSV (streamed, constant memory), cycles as JSON.
+
+CSV files start with ``#`` comment lines (run id, spec JSON, recipe, outcome, units, software
+versions), then one header row whose names carry the units (``t_s``, ``position_um``, ...),
+then RFC 4180 rows (CRLF). They load with ``pandas.read_csv(path, comment="#")``.
+
+Samples are exported in the units of the live display: lengths in µm (stored in m), the rest
+in SI. ``t_s`` is the time since the run's first sample. Fixed decimals per column (see
+:func:`sample_export_columns`), chosen below the resolution of the stored values (float32
+carries ~7 significant digits: 0.001 µm up to 8 mm of travel).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from sqlalchemy.engine import Row
+
+from server import __version__
+from server.devices.rig import SAMPLE_COLUMNS
+from server.storage import schema
+from server.storage.csvfmt import comment_lines, csv_line, format_rows
+from server.storage.db import RunDatabase, clean_json
+from server.storage.rawfile import RawColumn, RawFormatError, RawReader, unit_of
+
+#: Rows formatted per CSV chunk: ~1.2 MB of text, ~5 ms of formatting; larger chunks are
+#: no faster and multiply the copies the HTTP stack holds (measured in bench/csv_export.py).
+ROWS_PER_CHUNK = 16_384
+
+_DESCRIPTIONS = {
+    "t_s": "time since the run's first sample",
+    "position_um": "measured (encoder) position",
+    "voltage_v": "applied coil voltage",
+    "friction_n": "friction sensor (contact friction)",
+    "normal_force_n": "load cell",
+    "amplitude_um": "controller's amplitude estimate",
+    "offset_um": "controller's offset estimate",
+    "target_um": "target amplitude (after the soft ramp)",
+    "true_position_um": "true position of the simulated plant (sim only)",
+}
+
+#: Cycle CSV / JSON columns: name, decimals, unit, description.
+CYCLE_COLUMNS: tuple[tuple[str, int, str, str], ...] = (
+    ("index", 0, "", "cycle number since the run started"),
+    ("t_s", 6, "s", "end of the cycle, since the run started"),
+    ("amplitude_um", 4, "µm", "fitted first-harmonic amplitude"),
+    ("target_um", 4, "µm", "target amplitude at the end of the cycle"),
+    ("offset_um", 4, "µm", "fitted mean position"),
+    ("thd", 6, "1", "total harmonic distortion, harmonics 2-4 over the first"),
+    ("friction_mean_n", 5, "N", "mean |friction| over the cycle"),
+    ("friction_coefficient", 6, "1", "mean |friction| / mean normal force"),
+    ("normal_force_n", 5, "N", "mean normal force"),
+    ("peak_voltage_v", 4, "V", "peak |coil voltage|"),
+)
+
+
+@dataclass(frozen=True)
+class ExportColumn:
+    """A stored column as exported: source name, exported name, scale, decimals, unit."""
+
+    source: str
+    name: str
+    scale: float
+    decimals: int
+    unit: str
+
+
+def sample_export_columns(stored: Sequence[RawColumn], rate_hz: float) -> list[ExportColumn]:
+    """Exported columns for stored ones: ``*_m`` -> ``*_um`` (x1e6, 3 decimals = 1 nm),
+    ``t_s`` at the decimals of the sample period, V at 4 and N at 5 decimals."""
+    t_dec = max(0, math.ceil(math.log10(rate_hz) - 1e-9)) if rate_hz > 0 else 6
+    out = []
+    for c in stored:
+        unit = unit_of(c.name)
+        if c.name == "t_s":
+            out.append(ExportColumn(c.name, "t_s", 1.0, t_dec, "s"))
+        elif unit == "m":
+            out.append(ExportColumn(c.name, c.name[:-2] + "_um", 1e6, 3, "µm"))
+        elif unit == "V":
+            out.append(ExportColumn(c.name, c.name, 1.0, 4, "V"))
+        elif unit == "N":
+            out.append(ExportColumn(c.name, c.name, 1.0, 5, "N"))
+        else:
+            out.append(ExportColumn(c.name, c.name, 1.0, 6, unit))
+    return out
+
+
+def iso(t: float | None) -> str:
+    """Unix seconds as ISO 8601 UTC (``...Z``), '' for None."""
+    if t is None:
+        return ""
+    return datetime.fromtimestamp(t, UTC).isoformat().replace("+00:00", "Z")
+
+
+def describe_run(row: Row[Any], *, detail: bool = False) -> dict[str, Any]:
+    """A run row as the API returns it (strict JSON: non-finite numbers are null)."""
+    spec = json.loads(row.spec_json)
+    out: dict[str, Any] = {
+        "run_id": row.id,
+        "rig_id": row.rig_id,
+        "outcome": row.state,
+        "reason": row.reason,
+        "started_at": row.started_at,
+        "started_at_iso": iso(row.started_at),
+        "ended_at": row.ended_at,
+        "ended_at_iso": iso(row.ended_at),
+        "operator": row.operator,
+        "sample_label": row.sample_label,
+        "specimen_label": row.specimen_label,
+        "recipe": row.recipe,
+        "controller": row.controller,
+        "frequency_hz": spec.get("frequency_hz"),
+        "amplitude_um": spec.get("amplitude_um"),
+        "duration_s": spec.get("duration_s"),
+        "elapsed_s": row.elapsed_s,
+        "samples": row.samples,
+        "size_bytes": row.raw_bytes,
+        "summary": json.loads(row.summary_json or "{}"),
+        "storage_error": row.storage_error,
+    }
+    if detail:
+        out.update(
+            spec=spec,
+            gains=json.loads(row.gains_json or "{}"),
+            values=json.loads(row.values_json or "{}"),
+            started_by=row.started_by,
+            software_version=row.software_version,
+            raw_path=row.raw_path,
+        )
+    result: dict[str, Any] = clean_json(out)
+    return result
+
+
+def _header(row: Row[Any], kind: str, items: Sequence[tuple[str, str]]) -> str:
+    outcome = row.state + (f" ({row.reason})" if row.reason else "")
+    base = [
+        ("HFRR Dashboard run export", kind),
+        ("run_id", row.id),
+        ("rig_id", row.rig_id),
+        ("outcome", outcome),
+        ("started_at", iso(row.started_at)),
+        ("ended_at", iso(row.ended_at)),
+        ("recipe", row.recipe or "(none)"),
+        ("operator", row.operator),
+        ("sample_label", row.sample_label),
+        ("specimen_label", row.specimen_label),
+        ("spec", row.spec_json),
+        ("recorded_by_software_version", row.software_version),
+        ("exported_by_software_version", __version__),
+        ("exported_at", iso(datetime.now(UTC).timestamp())),
+    ]
+    if row.storage_error:
+        base.append(("storage_error", row.storage_error))
+    return comment_lines([*base, *items])
+
+
+def open_raw(row: Row[Any], data_dir: Path) -> RawReader | None:
+    """The run's raw file, or None when it has none (no samples, or a torn file header)."""
+    if not row.raw_path:
+        return None
+    try:
+        return RawReader(data_dir / row.raw_path)
+    except (FileNotFoundError, RawFormatError):
+        return None
+
+
+def iter_samples_csv(
+    row: Row[Any],
+    data_dir: Path,
+    *,
+    decimate: int = 1,
+    start_s: float | None = None,
+    end_s: float | None = None,
+    live: bool = False,
+    rows_per_chunk: int = ROWS_PER_CHUNK,
+) -> Iterator[bytes]:
+    """The samples CSV of a run, in pieces of about ``rows_per_chunk`` rows.
+
+    ``decimate`` keeps every N-th sample (by sample index since the run's first sample);
+    ``start_s``/``end_s`` keep ``start_s <= t_s < end_s``. A run still being written is
+    exported up to its last complete chunk on disk.
+    """
+    reader = open_raw(row, data_dir)
+    try:
+        if reader is None:
+            stored = [RawColumn(c, "<f8", unit_of(c)) for c in SAMPLE_COLUMNS]
+            rate = 10_000.0
+        else:
+            stored = list(reader.columns)
+            rate = float(reader.meta.get("sample_rate_hz", 10_000.0))
+        cols = sample_export_columns(stored, rate)
+        units = "; ".join(
+            f"{c.name} [{c.unit or '1'}] {_DESCRIPTIONS.get(c.name, '')}".rstrip() for c in cols
+        )
+        items = [
+            ("sample_rate_hz", f"{rate:g}"),
+            ("decimate", f"{decimate} (every {decimate}-th sample)"),
+            (
+                "window_s",
+                f"{start_s if start_s is not None else 0} to "
+                f"{end_s if end_s is not None else 'end'} (start <= t_s < end)",
+            ),
+            ("units", units),
+        ]
+        if live:
+            items.append(("live", "run still going: exported up to the last flush"))
+        yield (_header(row, "raw samples", items) + csv_line([c.name for c in cols])).encode()
+        if reader is None:
+            return
+        chunks = reader.chunks()
+        if not chunks:
+            return
+        t0 = chunks[0].t_first_s
+        base = chunks[0].first_index
+        eps = 0.25 / rate
+        t_from = None if start_s is None else t0 + start_s - eps
+        t_to = None if end_s is None else t0 + end_s
+        pending: list[list[np.ndarray]] = []
+        n_pending = 0
+        decimals = [c.decimals for c in cols]
+        for info, data in reader.iter_chunks(t_from, t_to):
+            t = data["t_s"].astype(np.float64) - t0
+            keep: np.ndarray | None = None
+            if start_s is not None:
+                keep = t >= start_s - eps
+            if end_s is not None:
+                k = t < end_s - eps
+                keep = k if keep is None else keep & k
+            if decimate > 1:
+                first = info.first_index - base
+                k = (np.arange(first, first + info.n_rows) % decimate) == 0
+                keep = k if keep is None else keep & k
+            out_cols = []
+            for c in cols:
+                a = t if c.source == "t_s" else data[c.source].astype(np.float64)
+                if c.scale != 1.0:
+                    a = a * c.scale
+                out_cols.append(a if keep is None else a[keep])
+            n = out_cols[0].shape[0]
+            if n == 0:
+                continue
+            pending.append(out_cols)
+            n_pending += n
+            if n_pending >= rows_per_chunk:
+                yield _format_pending(pending, decimals)
+                pending, n_pending = [], 0
+        if pending:
+            yield _format_pending(pending, decimals)
+    finally:
+        if reader is not None:
+            reader.close()
+
+
+def _format_pending(pending: list[list[np.ndarray]], decimals: list[int]) -> bytes:
+    if len(pending) == 1:
+        return format_rows(pending[0], decimals)
+    joined = [np.concatenate([p[j] for p in pending]) for j in range(len(decimals))]
+    return format_rows(joined, decimals)
+
+
+def iter_cycles_csv(
+    db: RunDatabase, row: Row[Any], *, live: bool = False, page: int = 50_000
+) -> Iterator[bytes]:
+    """The per-cycle metrics CSV of a run, a page of cycles at a time."""
+    units = "; ".join(f"{n} [{u or '1'}] {d}" for n, _, u, d in CYCLE_COLUMNS)
+    items = [("units", units)]
+    if live:
+        items.append(("live", "run still going: exported up to the last flush"))
+    yield (_header(row, "cycles", items) + csv_line([c[0] for c in CYCLE_COLUMNS])).encode()
+    decimals = [c[1] for c in CYCLE_COLUMNS]
+    after = -1
+    while True:
+        rows = db.cycle_page(row.id, after, page)
+        if not rows:
+            return
+        arr = np.array([[math.nan if v is None else v for v in r] for r in rows], dtype=np.float64)
+        yield format_rows([arr[:, j] for j in range(arr.shape[1])], decimals)
+        after = int(rows[-1].idx)
+
+
+def cycles_columns(db: RunDatabase, run_id: str, max_points: int | None) -> dict[str, Any]:
+    """Columnar cycles for plots; with ``max_points``, every k-th cycle index so that at
+    most ``max_points`` cycles come back (``stride`` = k)."""
+    last = db.last_cycle_index(run_id)
+    stride = 1
+    if max_points is not None and last is not None and last + 1 > max_points:
+        stride = math.ceil((last + 1) / max_points)
+    names = ["index", *schema.CYCLE_FIELDS]
+    columns: dict[str, list[Any]] = {n: [] for n in names}
+    after = -1
+    while True:
+        rows = db.cycle_page(run_id, after, 50_000, stride=stride)
+        if not rows:
+            break
+        for r in rows:
+            for name, v in zip(names, r, strict=True):
+                columns[name].append(v)
+        after = int(rows[-1].idx)
+    return {
+        "run_id": run_id,
+        "stride": stride,
+        "points": len(columns["index"]),
+        "units": {n: u for n, _, u, _ in CYCLE_COLUMNS},
+        "columns": clean_json(columns),
+    }

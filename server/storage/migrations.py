@@ -1,0 +1,146 @@
+"""Versioned schema: a ``schema_version`` table and ordered migration functions.
+
+At startup :func:`migrate` applies, in order, every migration whose version is above the
+highest one recorded; each migration and the insert of its version row run in one
+transaction (DDL is transactional on SQLite, with the engine set up by
+:func:`server.storage.db.make_engine`, and on PostgreSQL), so a crash mid-migration leaves
+the database at the previous version, and a re-run is a no-op. A database newer than this
+code is refused rather than guessed at.
+
+Why not Alembic: the schema is three tables, migrations must run unattended at every start
+of the server (no ``alembic upgrade`` step for the operator), and this is ~60 lines that a
+test exercises end to end. Each migration keeps its own frozen table declarations; never
+edit an applied migration, add the next one.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+from sqlalchemy import (
+    BigInteger,
+    Column,
+    Connection,
+    Engine,
+    Float,
+    Index,
+    Integer,
+    MetaData,
+    String,
+    Table,
+    Text,
+    inspect,
+    select,
+)
+
+from server.storage import schema
+
+
+class SchemaError(RuntimeError):
+    """The database's schema cannot be brought to this code's version."""
+
+
+@dataclass(frozen=True)
+class Migration:
+    """One step of the schema: version number (1, 2, ...), a name, and the DDL to run."""
+
+    version: int
+    name: str
+    apply: Callable[[Connection], None]
+
+
+def _v1_initial(conn: Connection) -> None:
+    """Version 1: runs, cycles, events (frozen copy of the declarations at version 1)."""
+    md = MetaData()
+    runs = Table(
+        "runs",
+        md,
+        Column("id", String(100), primary_key=True),
+        Column("rig_id", String(40), nullable=False),
+        Column("spec_json", Text, nullable=False),
+        Column("recipe", String(100)),
+        Column("controller", String(20), nullable=False),
+        Column("gains_json", Text, nullable=False),
+        Column("operator", String(100), nullable=False),
+        Column("sample_label", String(200), nullable=False),
+        Column("specimen_label", String(200), nullable=False),
+        Column("started_by", String(200)),
+        Column("software_version", String(40), nullable=False),
+        Column("started_at", Float, nullable=False),
+        Column("ended_at", Float),
+        Column("state", String(20), nullable=False),
+        Column("reason", String(200)),
+        Column("values_json", Text, nullable=False),
+        Column("summary_json", Text, nullable=False),
+        Column("raw_path", String(400)),
+        Column("raw_bytes", BigInteger, nullable=False),
+        Column("samples", BigInteger, nullable=False),
+        Column("elapsed_s", Float, nullable=False),
+        Column("storage_error", Text),
+    )
+    Index("ix_runs_started_at", runs.c.started_at)
+    Index("ix_runs_state", runs.c.state)
+    Index("ix_runs_operator", runs.c.operator)
+    Index("ix_runs_sample_label", runs.c.sample_label)
+    Table(
+        "cycles",
+        md,
+        Column("run_id", String(100), primary_key=True),
+        Column("idx", Integer, primary_key=True, autoincrement=False),
+        *(Column(name, Float) for name in schema.CYCLE_FIELDS),
+    )
+    events = Table(
+        "events",
+        md,
+        Column("id", Integer, primary_key=True, autoincrement=True),
+        Column("run_id", String(100)),
+        Column("at", Float, nullable=False),
+        Column("type", String(20), nullable=False),
+        Column("by", String(200)),
+        Column("data_json", Text, nullable=False),
+    )
+    Index("ix_events_run_id", events.c.run_id)
+    md.create_all(conn)
+
+
+#: Every migration, in order. Append only.
+MIGRATIONS: tuple[Migration, ...] = (Migration(1, "runs, cycles, events", _v1_initial),)
+
+
+def current_version(conn: Connection) -> int:
+    """The highest applied migration (0 for an empty database)."""
+    if not inspect(conn).has_table("schema_version"):
+        return 0
+    sv = schema.schema_version
+    v = conn.execute(select(sv.c.version).order_by(sv.c.version.desc()).limit(1)).scalar()
+    return int(v or 0)
+
+
+def migrate(engine: Engine, migrations: Sequence[Migration] = MIGRATIONS) -> list[int]:
+    """Bring the database to the last of ``migrations``; returns the versions applied."""
+    versions = [m.version for m in migrations]
+    if versions != list(range(1, len(versions) + 1)):
+        raise SchemaError(f"migrations must be numbered 1..n in order, got {versions}")
+    with engine.begin() as conn:
+        schema.schema_version.create(conn, checkfirst=True)
+        have = current_version(conn)
+    if have > len(migrations):
+        raise SchemaError(
+            f"database schema version {have} is newer than this software "
+            f"(it knows versions up to {len(migrations)}); upgrade the software"
+        )
+    applied: list[int] = []
+    for m in migrations[have:]:
+        with engine.begin() as conn:
+            if current_version(conn) >= m.version:  # applied meanwhile by another process
+                continue
+            m.apply(conn)
+            conn.execute(
+                schema.schema_version.insert().values(
+                    version=m.version, name=m.name, applied_at=time.time()
+                )
+            )
+        applied.append(m.version)
+    return applied

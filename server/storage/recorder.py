@@ -1,0 +1,717 @@
+"""The run log's ``RunRecorder``: a writer thread owns the files and the database.
+
+The control worker calls ``begin`` / ``samples`` / ``cycles`` / ``event`` / ``end`` at up to
+~200 blocks/s; each call only puts a message on a queue (``samples`` also counts the queued
+rows against a backlog cap), so the worker never waits on a disk. Blocks are queued without
+a copy: a ``SampleBlock`` must not be changed after it is handed over (the rigs make fresh
+arrays for every block). The writer thread:
+
+* appends samples to the run's raw file (:mod:`server.storage.rawfile`) as a chunk at least
+  every ``write_interval_s`` (0.2 s) or every ``chunk_rows`` rows, and ``fsync`` s it at least
+  every ``flush_interval_s`` (0.5 s);
+* commits the batched cycles, events and the run's progress (samples, size on disk, state)
+  to the database at the same cadence, and the run row itself at ``begin`` and ``end``.
+
+A storage error (disk full, I/O error, database error, writer backlog over the cap) is
+logged, recorded on the run's row (``storage_error``) and kept as :attr:`error`; then
+``check_start`` refuses new runs (:class:`StorageError`) until a probe of the database and
+the data directory succeeds again. ``check_start`` also refuses a run when the free disk
+space is below its expected raw-data size plus a margin.
+
+At startup, runs the database still shows as ``starting`` / ``running`` (the server died
+during them) are marked ``interrupted``; their data stays readable up to the last flush.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import contextlib
+import logging
+import math
+import queue
+import shutil
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from server import __version__
+from server.config import Settings
+from server.devices.rig import SAMPLE_COLUMNS, SampleBlock
+from server.runs.cycles import CycleMetrics
+from server.runs.manager import RunRecord, StorageError, summarise
+from server.spec import TestSpec
+from server.storage.db import RunDatabase, default_url, dumps
+from server.storage.rawfile import RawColumn, RawFormatError, RawReader, RawWriter, unit_of
+
+log = logging.getLogger("hfrr.storage")
+
+#: The rigs' sample rate (the simulated rig and the DSP both run the loop at 10 kHz), Hz.
+SAMPLE_RATE_HZ = 10_000.0
+#: Free space kept beyond a run's expected data (``HFRR_MIN_FREE_MB`` overrides), MB.
+DEFAULT_MIN_FREE_MB = 200.0
+#: Stored bytes per sample: t_s as float64, the other 7 columns + 1 extra as float32.
+BYTES_PER_SAMPLE = 8 + 4 * len(SAMPLE_COLUMNS)
+#: Database bytes per stored cycle (row + index), a generous estimate.
+BYTES_PER_CYCLE = 200
+#: Queued but unwritten samples beyond which new blocks are dropped (and the run marked).
+MAX_BACKLOG_ROWS = 3_000_000
+RAW_DIR = "runs"
+ACTIVE_STATES = ("starting", "running")
+MB = 1_000_000
+
+
+class RunInProgress(RuntimeError):
+    """The run is still being recorded; it cannot be deleted."""
+
+
+class UnknownRun(KeyError):
+    """No such run in the run log."""
+
+
+def stored_columns(block: SampleBlock) -> list[RawColumn]:
+    """Columns of a run's raw file, from its first block: ``t_s`` as float64 (rig time
+    must stay exact over hours), every other SAMPLE_COLUMNS column and each 1-D extra
+    column (the simulated rig's ``true_position_m``) as float32 (the DSP link's precision)."""
+    cols = [RawColumn("t_s", "<f8", "s")]
+    cols += [RawColumn(c, "<f4", unit_of(c)) for c in SAMPLE_COLUMNS if c != "t_s"]
+    for name in sorted(block.extra):
+        if np.shape(block.extra[name]) == (block.n,):
+            cols.append(RawColumn(name, "<f4", unit_of(name)))
+    return cols
+
+
+def expected_bytes(spec: TestSpec) -> int:
+    """Disk space a run is expected to take: raw samples at 10 kHz plus its cycle rows."""
+    raw = spec.duration_s * SAMPLE_RATE_HZ * BYTES_PER_SAMPLE * 1.01  # + chunk headers
+    cyc = spec.duration_s * spec.frequency_hz * BYTES_PER_CYCLE
+    return int(raw + cyc)
+
+
+class DiskUsage(NamedTuple):
+    total: int
+    used: int
+    free: int
+
+
+@dataclass
+class _Snap:
+    """What the writer needs of a RunRecord, copied on the worker's thread."""
+
+    run_id: str
+    spec: TestSpec
+    started_at: float
+    by: str | None
+    state: str
+    ended_at: float | None
+    reason: str | None
+    values: dict[str, Any]
+    summary: dict[str, Any]
+    samples: int
+    elapsed_s: float
+
+    @classmethod
+    def of(cls, run: RunRecord) -> _Snap:
+        return cls(
+            run.run_id,
+            run.spec,
+            run.started_at,
+            run.by,
+            run.state.value,
+            run.ended_at,
+            run.reason,
+            dict(run.values),
+            dict(run.summary),
+            run.samples,
+            run.elapsed_s,
+        )
+
+
+@dataclass
+class _Open:
+    """A run being recorded (writer thread only)."""
+
+    snap: _Snap
+    path: Path
+    state: str
+    raw: RawWriter | None = None
+    pending: list[SampleBlock] = field(default_factory=list)
+    pending_rows: int = 0
+    pending_since: float = 0.0
+    dirty: bool = False
+    failed: str | None = None
+    dropped: int = 0
+    t_first: float | None = None
+    elapsed_s: float = 0.0
+
+    @property
+    def rows(self) -> int:
+        return self.raw.rows if self.raw else 0
+
+    @property
+    def size(self) -> int:
+        return self.raw.size if self.raw else 0
+
+
+class StorageRecorder:
+    """``RunRecorder`` over a :class:`RunDatabase` and per-run raw files; see the module
+    docstring. ``disk_usage`` is injectable (tests), ``min_free_mb`` is the margin (MB)."""
+
+    def __init__(
+        self,
+        data_dir: Path,
+        database_url: str | None = None,
+        *,
+        rig_id: str = "",
+        min_free_mb: float = DEFAULT_MIN_FREE_MB,
+        disk_usage: Callable[[Path], Any] = shutil.disk_usage,
+        write_interval_s: float = 0.2,
+        flush_interval_s: float = 0.5,
+        chunk_rows: int = 16_384,
+        max_backlog_rows: int = MAX_BACKLOG_ROWS,
+    ) -> None:
+        self.data_dir = Path(data_dir)
+        self.runs_dir = self.data_dir / RAW_DIR
+        self.runs_dir.mkdir(parents=True, exist_ok=True)
+        self.rig_id = rig_id
+        self.min_free_mb = min_free_mb
+        self.disk_usage = disk_usage
+        self.write_interval_s = write_interval_s
+        self.flush_interval_s = flush_interval_s
+        self.chunk_rows = chunk_rows
+        self.max_backlog_rows = max_backlog_rows
+        self.db = RunDatabase(database_url or default_url(self.data_dir))
+        #: the last storage error (None while healthy)
+        self.error: str | None = None
+        self.recovered = recover_interrupted(self.db, self.data_dir)
+        self._q: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
+        self._lock = threading.Lock()
+        self._backlog_rows = 0
+        self._active: set[str] = set()  # begun and not ended (caller side)
+        self._live: set[str] = set()  # begun, end not yet committed by the writer
+        self._open: dict[str, _Open] = {}  # writer side
+        self._cycles: list[tuple[str, list[CycleMetrics]]] = []
+        self._events: list[tuple[str | None, dict[str, Any]]] = []
+        self._errors: list[tuple[str, str]] = []
+        self._last_sync = time.monotonic()
+        self._closed = False
+        self._thread = threading.Thread(target=self._loop, name="hfrr-run-log", daemon=True)
+        self._thread.start()
+
+    # -- the RunRecorder protocol (any thread; never blocks) -----------------------------
+    def check_start(self, spec: TestSpec) -> None:
+        """Raise :class:`StorageError` when the run log cannot take this run."""
+        if self._closed or not self._thread.is_alive():
+            raise StorageError(f"the run log writer is not running ({self.error or 'stopped'})")
+        if self.error is not None:
+            self._probe()
+        need = expected_bytes(spec) + self.min_free_mb * MB
+        try:
+            free = int(self.disk_usage(self.data_dir).free)
+        except OSError as exc:
+            raise StorageError(f"cannot read the free space of {self.data_dir}: {exc}") from exc
+        if free < need:
+            raw_mb = spec.duration_s * SAMPLE_RATE_HZ * BYTES_PER_SAMPLE / MB
+            raise StorageError(
+                f"not enough disk space in {self.data_dir}: this run needs {need / MB:.1f} MB "
+                f"({raw_mb:.1f} MB of raw samples for {spec.duration_s:g} s at "
+                f"{SAMPLE_RATE_HZ / 1000:g} kHz + {self.min_free_mb:g} MB margin), "
+                f"{free / MB:.1f} MB free"
+            )
+
+    def begin(self, run: RunRecord) -> None:
+        if self._closed:
+            return
+        self._active.add(run.run_id)
+        self._live.add(run.run_id)
+        self._q.put(("begin", _Snap.of(run)))
+
+    def samples(self, run: RunRecord, block: SampleBlock) -> None:
+        if self._closed or block.n == 0:
+            return
+        n = block.n
+        with self._lock:
+            drop = self._backlog_rows + n > self.max_backlog_rows
+            if not drop:
+                self._backlog_rows += n
+        if drop:
+            self._q.put(("dropped", run.run_id, n))
+        else:
+            self._q.put(("samples", run.run_id, block))
+
+    def cycles(self, run: RunRecord, rows: list[CycleMetrics]) -> None:
+        if self._closed or not rows:
+            return
+        self._q.put(("cycles", run.run_id, list(rows)))
+
+    def event(self, run: RunRecord | None, event: dict[str, Any]) -> None:
+        """Log an event: tied to its own ``run_id`` if it names one, else to ``run`` while
+        that run is being recorded, else to no run (the global log)."""
+        if self._closed:
+            return
+        ev = dict(event)
+        ev.setdefault("at", time.time())
+        run_id = ev.get("run_id")
+        if run_id is None and run is not None and run.run_id in self._active:
+            run_id = run.run_id
+        self._q.put(("event", run_id, ev))
+
+    def end(self, run: RunRecord) -> None:
+        if self._closed:
+            return
+        self._active.discard(run.run_id)
+        self._q.put(("end", _Snap.of(run)))
+
+    # -- for the API and tests -----------------------------------------------------------
+    def is_recording(self, run_id: str) -> bool:
+        """True from ``begin`` until the writer has committed the run's ``end``."""
+        return run_id in self._live
+
+    def raw_path(self, run_id: str) -> Path:
+        return self.runs_dir / f"{run_id}.hfrr"
+
+    def flush(self, timeout_s: float = 30.0) -> None:
+        """Wait until everything queued so far is written, synced and committed."""
+        fut: concurrent.futures.Future[None] = concurrent.futures.Future()
+        self._q.put(("flush", fut))
+        fut.result(timeout_s)
+
+    def delete(self, run_id: str, by: str, timeout_s: float = 30.0) -> dict[str, Any]:
+        """Delete a run (raw file, cycles, events, row) through the writer, so nothing
+        queued for it lands afterwards; logs a ``delete_run`` event. Raises
+        :class:`RunInProgress` or :class:`UnknownRun`."""
+        fut: concurrent.futures.Future[dict[str, Any]] = concurrent.futures.Future()
+        self._q.put(("delete", run_id, by, fut))
+        return fut.result(timeout_s)
+
+    def close(self, timeout_s: float = 120.0) -> None:
+        """Drain the queue, sync and close every file, stop the writer thread."""
+        if self._closed:
+            return
+        self._closed = True
+        self._q.put(("close",))
+        self._thread.join(timeout_s)
+        if self._thread.is_alive():
+            log.error("run log writer did not finish within %.0f s", timeout_s)
+        else:
+            self.db.dispose()
+
+    # -- writer thread -------------------------------------------------------------------
+    def _loop(self) -> None:
+        while True:
+            try:
+                msg = self._q.get(timeout=self._wait_s())
+            except queue.Empty:
+                msg = None
+            if msg is not None and msg[0] == "close":
+                self._final()
+                return
+            try:
+                if msg is not None:
+                    self._handle(msg)
+                self._tick(force=False)
+            except Exception as exc:
+                target = msg[1] if msg is not None and len(msg) > 1 else None
+                self._fail(
+                    target if isinstance(target, str) else getattr(target, "run_id", None), exc
+                )
+
+    def _wait_s(self) -> float:
+        now = time.monotonic()
+        due = [self._last_sync + self.flush_interval_s]
+        due += [o.pending_since + self.write_interval_s for o in self._open.values() if o.pending]
+        idle = not (self._cycles or self._events or self._errors) and len(due) == 1
+        if idle and not any(o.dirty for o in self._open.values()):
+            return 1.0
+        return max(0.0, min(due) - now)
+
+    def _handle(self, msg: tuple[Any, ...]) -> None:
+        kind = msg[0]
+        if kind == "samples":
+            _, run_id, block = msg
+            with self._lock:
+                self._backlog_rows -= block.n
+            self._on_samples(run_id, block)
+        elif kind == "cycles":
+            self._cycles.append((msg[1], msg[2]))
+        elif kind == "event":
+            _, run_id, ev = msg
+            self._events.append((run_id, ev))
+            o = self._open.get(run_id) if run_id else None
+            if o is not None and ev.get("type") == "state" and ev.get("to"):
+                o.state = str(ev["to"])
+        elif kind == "begin":
+            self._on_begin(msg[1])
+        elif kind == "end":
+            self._on_end(msg[1])
+        elif kind == "dropped":
+            self._on_dropped(msg[1], msg[2])
+        elif kind == "flush":
+            try:
+                self._tick(force=True)
+            finally:
+                msg[1].set_result(None)
+        elif kind == "delete":
+            self._on_delete(msg[1], msg[2], msg[3])
+
+    def _on_begin(self, snap: _Snap) -> None:
+        if snap.run_id in self._open:
+            return
+        path = self.raw_path(snap.run_id)
+        o = _Open(snap=snap, path=path, state=snap.state)
+        self._open[snap.run_id] = o
+        spec = snap.spec
+        values = {
+            "id": snap.run_id,
+            "rig_id": self.rig_id or snap.run_id.rsplit("-", 2)[0],
+            "spec_json": spec.model_dump_json(),
+            "recipe": spec.recipe,
+            "controller": spec.controller.value,
+            "gains_json": dumps(spec.gains),
+            "operator": spec.operator,
+            "sample_label": spec.sample_label,
+            "specimen_label": spec.specimen_label,
+            "started_by": snap.by,
+            "software_version": __version__,
+            "started_at": snap.started_at,
+            "state": snap.state,
+            "values_json": "{}",
+            "summary_json": "{}",
+            "raw_path": f"{RAW_DIR}/{path.name}",
+            "raw_bytes": 0,
+            "samples": 0,
+            "elapsed_s": 0.0,
+        }
+        with self.db.engine.begin() as conn:
+            self.db.insert_run(conn, values)
+            self._commit_batches(conn)
+
+    def _on_samples(self, run_id: str, block: SampleBlock) -> None:
+        o = self._open.get(run_id)
+        if o is None:
+            return
+        if o.failed is not None:
+            o.dropped += block.n
+            return
+        if not o.pending:
+            o.pending_since = time.monotonic()
+        o.pending.append(block)
+        o.pending_rows += block.n
+        if o.pending_rows >= self.chunk_rows:
+            self._write_chunk(o)
+
+    def _write_chunk(self, o: _Open) -> None:
+        blocks, o.pending, o.pending_rows = o.pending, [], 0
+        if not blocks or o.failed is not None:
+            o.dropped += sum(b.n for b in blocks)
+            return
+        try:
+            if o.raw is None:
+                o.raw = RawWriter(
+                    o.path,
+                    stored_columns(blocks[0]),
+                    {
+                        "run_id": o.snap.run_id,
+                        "rig_id": self.rig_id,
+                        "sample_rate_hz": SAMPLE_RATE_HZ,
+                        "software_version": __version__,
+                        "created_at": time.time(),
+                    },
+                )
+            arrays = {}
+            for c in o.raw.columns:
+                parts = []
+                for b in blocks:
+                    a = b.columns.get(c.name)
+                    if a is None:
+                        a = b.extra.get(c.name)
+                    parts.append(a if a is not None else np.full(b.n, np.nan))
+                arrays[c.name] = parts[0] if len(parts) == 1 else np.concatenate(parts)
+            o.raw.append(blocks[0].first_index, arrays)
+            o.dirty = True
+            t = arrays["t_s"]
+            if o.t_first is None:
+                o.t_first = float(t[0])
+            o.elapsed_s = float(t[-1]) - o.t_first
+        except OSError as exc:
+            o.dropped += sum(b.n for b in blocks)
+            self._raw_failed(o, f"raw sample file {o.path.name}: {exc}")
+
+    def _raw_failed(self, o: _Open, message: str) -> None:
+        o.failed = message
+        self._set_error(o.snap.run_id, message)
+        if o.raw is not None:
+            with contextlib.suppress(OSError):
+                o.raw.close()
+
+    def _on_dropped(self, run_id: str, n: int) -> None:
+        o = self._open.get(run_id)
+        first = o is None or o.dropped == 0
+        if o is not None:
+            o.dropped += n
+        if first:  # log and mark once per run; the total goes on the run at its end
+            self._set_error(
+                run_id,
+                f"run log writer fell behind: samples dropped (backlog over "
+                f"{self.max_backlog_rows} samples)",
+            )
+
+    def _set_error(self, run_id: str | None, message: str) -> None:
+        log.error("run log: %s%s", message, f" (run {run_id})" if run_id else "")
+        self.error = message
+        if run_id is not None:
+            self._errors.append((run_id, message))
+
+    def _fail(self, run_id: str | None, exc: BaseException) -> None:
+        log.exception("run log writer error")
+        message = f"{type(exc).__name__}: {exc}"
+        if run_id is None and len(self._open) == 1:
+            run_id = next(iter(self._open))
+        self._set_error(run_id, message)
+        if run_id is not None:
+            try:
+                with self.db.engine.begin() as conn:
+                    self.db.mark_error(conn, run_id, message)
+            except Exception:
+                log.exception("run log: cannot record the error on run %s", run_id)
+
+    def _tick(self, *, force: bool) -> None:
+        now = time.monotonic()
+        for o in self._open.values():
+            if o.pending and (force or now - o.pending_since >= self.write_interval_s):
+                self._write_chunk(o)
+        if force or now - self._last_sync >= self.flush_interval_s:
+            self._sync()
+            self._last_sync = now
+
+    def _sync(self) -> None:
+        """Write out pending samples, fsync, then commit: what the database holds (cycles,
+        progress) never runs ahead of the samples on disk."""
+        for o in self._open.values():
+            if o.pending:
+                self._write_chunk(o)
+            if o.dirty and o.raw is not None and o.failed is None:
+                try:
+                    o.raw.sync()
+                except OSError as exc:
+                    self._raw_failed(o, f"raw sample file {o.path.name}: fsync: {exc}")
+                o.dirty = False
+        if not (self._cycles or self._events or self._errors or self._open):
+            return
+        with self.db.engine.begin() as conn:
+            self._commit_batches(conn)
+            for run_id, o in self._open.items():
+                self.db.update_run(conn, run_id, self._progress(o))
+
+    def _commit_batches(self, conn: Any) -> None:
+        cycles, self._cycles = self._cycles, []
+        events, self._events = self._events, []
+        errors, self._errors = self._errors, []
+        for run_id, rows in cycles:
+            self.db.insert_cycles(conn, run_id, rows)
+        self.db.insert_events(conn, events)
+        for run_id, message in errors:
+            self.db.mark_error(conn, run_id, message)
+
+    @staticmethod
+    def _progress(o: _Open) -> dict[str, Any]:
+        return {
+            "state": o.state,
+            "samples": o.rows,
+            "raw_bytes": o.size,
+            "elapsed_s": o.elapsed_s,
+        }
+
+    def _on_end(self, snap: _Snap) -> None:
+        o = self._open.pop(snap.run_id, None)
+        values: dict[str, Any] = {
+            "state": snap.state,
+            "ended_at": snap.ended_at if snap.ended_at is not None else time.time(),
+            "reason": snap.reason,
+            "values_json": dumps(snap.values),
+            "summary_json": dumps(snap.summary),
+        }
+        if o is not None:
+            if o.pending:
+                self._write_chunk(o)
+            if o.raw is not None and o.failed is None:
+                try:
+                    o.raw.close()
+                except OSError as exc:
+                    self._raw_failed(o, f"raw sample file {o.path.name}: close: {exc}")
+            values.update(self._progress(o), state=snap.state)
+            if o.dropped:
+                self._errors.append((snap.run_id, f"{o.dropped} samples not stored (see the log)"))
+        try:
+            with self.db.engine.begin() as conn:
+                self._commit_batches(conn)
+                self.db.update_run(conn, snap.run_id, values)
+        finally:
+            self._live.discard(snap.run_id)
+
+    def _on_delete(
+        self, run_id: str, by: str, fut: concurrent.futures.Future[dict[str, Any]]
+    ) -> None:
+        try:
+            if run_id in self._open:
+                raise RunInProgress(f"run {run_id} is still being recorded")
+            self._tick(force=True)  # nothing queued for the run may land after the delete
+            row = self.db.get_run(run_id)
+            if row is None:
+                raise UnknownRun(run_id)
+            path = self.data_dir / row.raw_path if row.raw_path else None
+            size = path.stat().st_size if path is not None and path.exists() else 0
+            ev = {
+                "type": "action",
+                "action": "delete_run",
+                "run_id": None,
+                "deleted_run_id": run_id,
+                "outcome": row.state,
+                "started_at": row.started_at,
+                "by": by,
+                "at": time.time(),
+            }
+            with self.db.engine.begin() as conn:
+                self.db.delete_run(conn, run_id)
+                self.db.insert_events(conn, [(None, ev)])
+            if path is not None:
+                path.unlink(missing_ok=True)
+            log.info("run %s deleted by %s (%d bytes freed)", run_id, by, size)
+            fut.set_result({"deleted": run_id, "freed_bytes": size, "event": ev})
+        except BaseException as exc:
+            fut.set_exception(exc)
+
+    def _final(self) -> None:
+        """The close message: everything before it is handled; finish open runs."""
+        try:
+            self._tick(force=True)
+            for run_id in list(self._open):
+                o = self._open[run_id]
+                log.warning("run %s still open at shutdown: marked interrupted", run_id)
+                self._events.append(
+                    (
+                        run_id,
+                        {
+                            "type": "state",
+                            "from": o.state,
+                            "to": "interrupted",
+                            "reason": "server_shutdown",
+                            "by": "run log",
+                            "at": time.time(),
+                            "run_id": run_id,
+                        },
+                    )
+                )
+                snap = o.snap
+                snap.state, snap.reason, snap.ended_at = "interrupted", "server_shutdown", None
+                snap.summary = {"samples": o.rows, "elapsed_s": o.elapsed_s}
+                self._on_end(snap)
+        except Exception as exc:
+            self._fail(None, exc)
+
+    # -- recovery from an error ----------------------------------------------------------
+    def _probe(self) -> None:
+        """After an error: raise StorageError unless the database answers and a raw file
+        can be written, synced and removed again (then the error is cleared)."""
+        probe = self.runs_dir / ".probe.hfrr"
+        try:
+            self.db.ping()
+            probe.unlink(missing_ok=True)
+            w = RawWriter(probe, [RawColumn("t_s", "<f8", "s")], {"probe": True})
+            try:
+                w.append(0, {"t_s": np.zeros(16)})
+            finally:
+                w.close()
+            probe.unlink()
+        except Exception as exc:
+            raise StorageError(
+                f"the run log is failing: {self.error} (still failing: {exc})"
+            ) from exc
+        log.warning("run log works again after: %s", self.error)
+        self.error = None
+
+
+def recover_interrupted(db: RunDatabase, data_dir: Path) -> list[str]:
+    """Mark runs left ``starting`` / ``running`` (the server died) as ``interrupted``, with
+    their samples, size and summary from what reached the disk. Returns their ids."""
+    out = []
+    for row in db.runs_in_states(ACTIVE_STATES):
+        samples, size, elapsed, ended = 0, 0, 0.0, row.started_at
+        torn: str | None = None
+        path = data_dir / row.raw_path if row.raw_path else None
+        if path is not None and path.exists():
+            st = path.stat()
+            size, ended = st.st_size, st.st_mtime
+            try:
+                with RawReader(path) as reader:
+                    chunks = [info for info, _ in reader.iter_chunks()]
+                    samples = sum(c.n_rows for c in chunks)
+                    if chunks:
+                        elapsed = chunks[-1].t_last_s - chunks[0].t_first_s
+                    torn = reader.torn_reason
+            except RawFormatError as exc:
+                torn = str(exc)
+        cycles = db.cycle_metrics(row.id)
+        try:
+            rec = RunRecord(
+                run_id=row.id,
+                spec=TestSpec.model_validate_json(row.spec_json),
+                started_at=row.started_at,
+                samples=samples,
+                elapsed_s=elapsed,
+                cycles=cycles,
+            )
+            summary = summarise(rec)
+        except Exception:
+            log.exception("summary of interrupted run %s", row.id)
+            summary = {"samples": samples, "cycles": len(cycles), "elapsed_s": elapsed}
+        summary["recovered"] = True
+        reason = "server_died"
+        ev = {
+            "type": "state",
+            "from": row.state,
+            "to": "interrupted",
+            "reason": reason,
+            "values": {"samples": samples, "torn_tail": torn},
+            "by": "run log recovery",
+            "at": time.time(),
+            "run_id": row.id,
+        }
+        with db.engine.begin() as conn:
+            db.update_run(
+                conn,
+                row.id,
+                {
+                    "state": "interrupted",
+                    "reason": reason,
+                    "ended_at": max(ended, row.started_at),
+                    "samples": samples,
+                    "raw_bytes": size,
+                    "elapsed_s": elapsed if math.isfinite(elapsed) else 0.0,
+                    "summary_json": dumps(summary),
+                },
+            )
+            db.insert_events(conn, [(row.id, ev)])
+        log.warning(
+            "run %s was %s when the server stopped: marked interrupted (%d samples kept)",
+            row.id,
+            row.state,
+            samples,
+        )
+        out.append(row.id)
+    return out
+
+
+def make_recorder(settings: Settings) -> StorageRecorder:
+    """The server's recorder: database at ``settings.database_url`` (default SQLite in the
+    data directory), raw files in ``data_dir/runs``; ``HFRR_MIN_FREE_MB`` sets the margin."""
+    return StorageRecorder(
+        settings.data_dir,
+        settings.database_url,
+        rig_id=settings.rig_id,
+        min_free_mb=settings.min_free_mb,
+    )

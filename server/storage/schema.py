@@ -1,0 +1,86 @@
+"""The run database's tables as the code uses them (SQLAlchemy Core, portable SQL).
+
+This declares the *current* schema; :mod:`server.storage.migrations` builds it step by step
+(a test checks that the migrated database has exactly these tables and columns). Times are
+unix seconds (float, UTC); JSON is stored as text so SQLite and PostgreSQL behave the same.
+There are no foreign keys: events can arrive before their run's row (the "starting" state
+event precedes ``begin``), and a deleted run's audit event outlives it.
+"""
+
+from __future__ import annotations
+
+from sqlalchemy import BigInteger, Column, Float, Index, Integer, MetaData, String, Table, Text
+
+metadata = MetaData()
+
+runs = Table(
+    "runs",
+    metadata,
+    Column("id", String(100), primary_key=True),
+    Column("rig_id", String(40), nullable=False),
+    Column("spec_json", Text, nullable=False),
+    Column("recipe", String(100)),
+    Column("controller", String(20), nullable=False),
+    Column("gains_json", Text, nullable=False),
+    Column("operator", String(100), nullable=False, default=""),
+    Column("sample_label", String(200), nullable=False, default=""),
+    Column("specimen_label", String(200), nullable=False, default=""),
+    Column("started_by", String(200)),
+    Column("software_version", String(40), nullable=False),
+    Column("started_at", Float, nullable=False),  # unix s
+    Column("ended_at", Float),  # unix s
+    Column("state", String(20), nullable=False),
+    Column("reason", String(200)),
+    Column("values_json", Text, nullable=False, default="{}"),  # trip values etc.
+    Column("summary_json", Text, nullable=False, default="{}"),
+    Column("raw_path", String(400)),  # relative to the data directory
+    Column("raw_bytes", BigInteger, nullable=False, default=0),  # size on disk, bytes
+    Column("samples", BigInteger, nullable=False, default=0),
+    Column("elapsed_s", Float, nullable=False, default=0.0),
+    Column("storage_error", Text),
+)
+Index("ix_runs_started_at", runs.c.started_at)
+Index("ix_runs_state", runs.c.state)
+Index("ix_runs_operator", runs.c.operator)
+Index("ix_runs_sample_label", runs.c.sample_label)
+
+#: CycleMetrics field -> column; ``idx`` is CycleMetrics.index (``index`` is reserved SQL).
+CYCLE_FIELDS = (
+    "t_s",
+    "amplitude_um",
+    "target_um",
+    "offset_um",
+    "thd",
+    "friction_mean_n",
+    "friction_coefficient",
+    "normal_force_n",
+    "peak_voltage_v",
+)
+
+cycles = Table(
+    "cycles",
+    metadata,
+    Column("run_id", String(100), primary_key=True),
+    Column("idx", Integer, primary_key=True, autoincrement=False),
+    *(Column(name, Float) for name in CYCLE_FIELDS),
+)
+
+events = Table(
+    "events",
+    metadata,
+    Column("id", Integer, primary_key=True, autoincrement=True),
+    Column("run_id", String(100)),
+    Column("at", Float, nullable=False),  # unix s
+    Column("type", String(20), nullable=False),
+    Column("by", String(200)),
+    Column("data_json", Text, nullable=False),
+)
+Index("ix_events_run_id", events.c.run_id)
+
+schema_version = Table(
+    "schema_version",
+    metadata,
+    Column("version", Integer, primary_key=True, autoincrement=False),
+    Column("name", String(200), nullable=False),
+    Column("applied_at", Float, nullable=False),  # unix s
+)
