@@ -108,3 +108,47 @@ def test_cli_queue_add_and_list(server: Server) -> None:
         timeout=60,
     )
     assert bad.returncode == 2 and "401" in bad.stderr
+
+
+def test_restart_keeps_queue_and_never_restarts_the_interrupted_item(
+    server_factory: Any, tmp_path: Any
+) -> None:
+    import signal
+
+    data = tmp_path / "q"
+    s = server_factory("--speed", "5", data_dir=data)
+    with s.op() as c:
+        c.post("/api/queue/pause")
+        long_item = c.post("/api/queue", json={"spec": {**SHORT, "duration_s": 300}}).json()
+        later = c.post(
+            "/api/queue", json=[{"spec": SHORT, "sample_label": f"later{i}"} for i in range(2)]
+        ).json()
+        c.post("/api/queue/resume")
+    long_id = long_item["added"][0]["id"]
+    later_ids = [i["id"] for i in later["added"]]
+    wait_for(
+        lambda: next(i for i in queue(s)["items"] if i["id"] == long_id)["status"] == "running"
+    )
+    with s.op() as c:
+        c.post("/api/queue/pause")
+    s.stop(signal.SIGKILL)
+    s2 = server_factory("--speed", "5", data_dir=data)
+    q = queue(s2)
+    by_id = {i["id"]: i for i in q["items"]}
+    assert q["paused"] is True
+    assert by_id[long_id]["status"] == "interrupted"
+    assert [by_id[i]["status"] for i in later_ids] == ["queued", "queued"]
+    with s2.op() as c:
+        c.post("/api/queue/resume")
+    done = wait_for(
+        lambda: (
+            all(i["status"] == "done" for i in queue(s2)["items"] if i["id"] in later_ids)
+            and queue(s2)
+        )
+    )
+    by_id = {i["id"]: i for i in done["items"]}
+    assert by_id[long_id]["status"] == "interrupted"  # never started again by itself
+    with s2.op() as c:
+        runs = c.get("/api/runs", params={"limit": 10}).json()
+    states = {r["run_id"]: r["outcome"] for r in runs["runs"]}
+    assert by_id[long_id]["run_id"] in states and states[by_id[long_id]["run_id"]] == "interrupted"

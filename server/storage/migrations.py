@@ -105,8 +105,40 @@ def _v1_initial(conn: Connection) -> None:
     md.create_all(conn)
 
 
+def _v2_queue_and_results(conn: Connection) -> None:
+    """Version 2: the test queue, a key/value table, and each run's result and conformance."""
+    md = MetaData()
+    Table(
+        "queue_items",
+        md,
+        Column("id", String(40), primary_key=True),
+        Column("rig_id", String(40), nullable=False),
+        Column("position", Float, nullable=False),
+        Column("status", String(30), nullable=False),
+        Column("spec_json", Text, nullable=False),
+        Column("run_id", String(100)),
+        Column("outcome", String(30)),
+        Column("created_at", Float, nullable=False),
+        Column("created_by", String(200)),
+        Column("confirmed_by", String(200)),
+        Column("note", Text),
+    )
+    Table(
+        "kv",
+        md,
+        Column("key", String(100), primary_key=True),
+        Column("value", Text, nullable=False),
+    )
+    md.create_all(conn)
+    conn.exec_driver_sql("ALTER TABLE runs ADD COLUMN result_json TEXT")
+    conn.exec_driver_sql("ALTER TABLE runs ADD COLUMN conformance_json TEXT")
+
+
 #: Every migration, in order. Append only.
-MIGRATIONS: tuple[Migration, ...] = (Migration(1, "runs, cycles, events", _v1_initial),)
+MIGRATIONS: tuple[Migration, ...] = (
+    Migration(1, "runs, cycles, events", _v1_initial),
+    Migration(2, "queue, kv, run result and conformance", _v2_queue_and_results),
+)
 
 
 def current_version(conn: Connection) -> int:

@@ -46,6 +46,7 @@ from server.runs.cycles import CycleMetrics
 from server.runs.manager import RunRecord, StorageError, summarise
 from server.spec import TestSpec
 from server.storage.db import RunDatabase, default_url, dumps
+from server.storage.queue_store import SqlQueueStore
 from server.storage.rawfile import RawColumn, RawFormatError, RawReader, RawWriter, unit_of
 
 log = logging.getLogger("hfrr.storage")
@@ -287,6 +288,10 @@ class StorageRecorder:
         fut: concurrent.futures.Future[dict[str, Any]] = concurrent.futures.Future()
         self._q.put(("delete", run_id, by, fut))
         return fut.result(timeout_s)
+
+    def queue_store(self) -> SqlQueueStore:
+        """The test queue, persisted in the same database."""
+        return SqlQueueStore(self.db.engine, self.rig_id or "default")
 
     def close(self, timeout_s: float = 120.0) -> None:
         """Drain the queue, sync and close every file, stop the writer thread."""

@@ -38,6 +38,8 @@ runs = Table(
     Column("samples", BigInteger, nullable=False, default=0),
     Column("elapsed_s", Float, nullable=False, default=0.0),
     Column("storage_error", Text),
+    Column("result_json", Text),  # scar measurement and verdicts (server.results), v2
+    Column("conformance_json", Text),  # recipe conformance report, v2
 )
 Index("ix_runs_started_at", runs.c.started_at)
 Index("ix_runs_state", runs.c.state)
@@ -76,6 +78,29 @@ events = Table(
     Column("data_json", Text, nullable=False),
 )
 Index("ix_events_run_id", events.c.run_id)
+
+queue_items = Table(
+    "queue_items",
+    metadata,
+    Column("id", String(40), primary_key=True),
+    Column("rig_id", String(40), nullable=False),
+    Column("position", Float, nullable=False),
+    Column("status", String(30), nullable=False),
+    Column("spec_json", Text, nullable=False),
+    Column("run_id", String(100)),
+    Column("outcome", String(30)),
+    Column("created_at", Float, nullable=False),  # unix s
+    Column("created_by", String(200)),
+    Column("confirmed_by", String(200)),
+    Column("note", Text),
+)
+
+kv = Table(
+    "kv",
+    metadata,
+    Column("key", String(100), primary_key=True),
+    Column("value", Text, nullable=False),
+)
 
 schema_version = Table(
     "schema_version",

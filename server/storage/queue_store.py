@@ -1,0 +1,73 @@
+"""The test queue's items and paused flag in the run database (per rig)."""
+
+from __future__ import annotations
+
+import json
+
+from sqlalchemy import Engine, delete, insert, select, update
+
+from server.scheduling.queue import QueueItem
+from server.spec import TestSpec
+from server.storage import schema
+
+
+class SqlQueueStore:
+    """:class:`server.scheduling.queue.QueueStore` over the run database."""
+
+    def __init__(self, engine: Engine, rig_id: str) -> None:
+        self.engine = engine
+        self.rig_id = rig_id
+        self._paused_key = f"queue_paused:{rig_id}"
+
+    def load(self) -> list[QueueItem]:
+        q = schema.queue_items
+        with self.engine.connect() as conn:
+            rows = conn.execute(
+                select(q).where(q.c.rig_id == self.rig_id, q.c.status != "removed")
+            ).all()
+        return [
+            QueueItem(
+                id=r.id,
+                position=r.position,
+                spec=TestSpec.model_validate(json.loads(r.spec_json)),
+                status=r.status,
+                run_id=r.run_id,
+                outcome=r.outcome,
+                created_at=r.created_at,
+                created_by=r.created_by,
+                confirmed_by=r.confirmed_by,
+                note=r.note,
+            )
+            for r in rows
+        ]
+
+    def save(self, item: QueueItem) -> None:
+        q = schema.queue_items
+        values = {
+            "rig_id": self.rig_id,
+            "position": item.position,
+            "status": item.status,
+            "spec_json": item.spec.model_dump_json(),
+            "run_id": item.run_id,
+            "outcome": item.outcome,
+            "created_at": item.created_at,
+            "created_by": item.created_by,
+            "confirmed_by": item.confirmed_by,
+            "note": item.note,
+        }
+        with self.engine.begin() as conn:
+            done = conn.execute(update(q).where(q.c.id == item.id).values(**values)).rowcount
+            if not done:
+                conn.execute(insert(q).values(id=item.id, **values))
+
+    def paused(self) -> bool:
+        kv = schema.kv
+        with self.engine.connect() as conn:
+            v = conn.execute(select(kv.c.value).where(kv.c.key == self._paused_key)).scalar()
+        return v == "1"
+
+    def set_paused(self, paused: bool) -> None:
+        kv = schema.kv
+        with self.engine.begin() as conn:
+            conn.execute(delete(kv).where(kv.c.key == self._paused_key))
+            conn.execute(insert(kv).values(key=self._paused_key, value="1" if paused else "0"))
