@@ -162,7 +162,12 @@ def _mount_extra_routes(app: FastAPI) -> None:
     """Routers of later parts (run log, queue, web UI) when they are present."""
     import importlib
 
-    for name in ("server.api.routes.runs", "server.api.routes.queue", "server.api.web"):
+    for name in (
+        "server.api.routes.runs",
+        "server.api.routes.results",
+        "server.api.routes.queue",
+        "server.api.web",
+    ):
         try:
             mod = importlib.import_module(name)
         except ModuleNotFoundError as exc:

@@ -87,6 +87,9 @@ class TestSpec(BaseModel):
     specimen_label: str = Field("", max_length=200)
     notes: str = Field("", max_length=5000)
     recipe: str | None = Field(None, max_length=100)
+    recipe_condition: int | None = Field(
+        None, ge=0, le=1000, description="index of the recipe condition this test runs"
+    )
     simulation: SimulationOptions = Field(default_factory=SimulationOptions)
 
     @model_validator(mode="after")

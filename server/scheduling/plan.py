@@ -68,6 +68,7 @@ def recipe_spec(recipe: Recipe, index: int, **fields: Any) -> TestSpec:
         "normal_force_n": c.normal_force_n,
         "duration_s": c.duration_s,
         "recipe": recipe.name,
+        "recipe_condition": index,
         "limits": limits,
         "notes": c.label or "",
     }

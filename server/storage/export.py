@@ -124,6 +124,8 @@ def describe_run(row: Row[Any], *, detail: bool = False) -> dict[str, Any]:
         "size_bytes": row.raw_bytes,
         "summary": json.loads(row.summary_json or "{}"),
         "storage_error": row.storage_error,
+        "result": json.loads(row.result_json) if row.result_json else None,
+        "conformance": json.loads(row.conformance_json) if row.conformance_json else None,
     }
     if detail:
         out.update(
@@ -158,6 +160,14 @@ def _header(row: Row[Any], kind: str, items: Sequence[tuple[str, str]]) -> str:
     ]
     if row.storage_error:
         base.append(("storage_error", row.storage_error))
+    if row.conformance_json:
+        conf = json.loads(row.conformance_json)
+        base.append(("conformance", f"{conf.get('status')}: {row.conformance_json}"))
+    if row.result_json:
+        res = json.loads(row.result_json)
+        verdicts = "; ".join(v.get("text", "") for v in res.get("verdicts", []))
+        base.append(("result", f"{res.get('result_basis')} {res.get('result_um')} um; {verdicts}"))
+        base.append(("result_json", row.result_json))
     return comment_lines([*base, *items])
 
 

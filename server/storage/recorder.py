@@ -44,6 +44,7 @@ from server.config import Settings
 from server.devices.rig import SAMPLE_COLUMNS, SampleBlock
 from server.runs.cycles import CycleMetrics
 from server.runs.manager import RunRecord, StorageError, summarise
+from server.scheduling.conformance import run_conformance
 from server.spec import TestSpec
 from server.storage.db import RunDatabase, default_url, dumps
 from server.storage.queue_store import SqlQueueStore
@@ -555,8 +556,24 @@ class StorageRecorder:
             with self.db.engine.begin() as conn:
                 self._commit_batches(conn)
                 self.db.update_run(conn, snap.run_id, values)
+            self._store_conformance(snap)
         finally:
             self._live.discard(snap.run_id)
+
+    def _store_conformance(self, snap: _Snap) -> None:
+        """Recipe conformance from the stored cycles (all of them, however long the run)."""
+        if snap.spec.recipe is None:
+            return
+        try:
+            report = run_conformance(snap.spec, self.db.cycle_metrics(snap.run_id))
+        except Exception:
+            log.exception("conformance of %s failed", snap.run_id)
+            return
+        if report is not None:
+            with self.db.engine.begin() as conn:
+                self.db.update_run(
+                    conn, snap.run_id, {"conformance_json": report.model_dump_json()}
+                )
 
     def _on_delete(
         self, run_id: str, by: str, fut: concurrent.futures.Future[dict[str, Any]]
