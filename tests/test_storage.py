@@ -276,14 +276,14 @@ def test_migrations_from_empty_db_match_the_declared_schema(db_url: str) -> None
     assert _columns(url) == declared
     with engine.connect() as conn:
         rows = conn.execute(text("SELECT version, name FROM schema_version")).all()
-    assert [r.version for r in rows] == [1]
+    assert [r.version for r in rows] == [m.version for m in MIGRATIONS]
     engine.dispose()
 
 
 def test_migrations_are_idempotent_and_keep_data(db_url: str) -> None:
     url = db_url
     db = RunDatabase(url)
-    assert db.applied_migrations == [1]
+    assert db.applied_migrations == [m.version for m in MIGRATIONS]
     with db.engine.begin() as conn:
         db.insert_events(conn, [(None, {"type": "action", "at": 1.0, "by": "me"})])
     db.dispose()
@@ -309,12 +309,13 @@ def test_a_later_migration_is_applied_in_order_and_a_failing_one_rolls_back(
         conn.execute(text("CREATE TABLE half_done (x INTEGER)"))
         raise RuntimeError("migration bug")
 
-    v2 = (*MIGRATIONS, Migration(2, "events.note", add_note))
-    v3 = (*v2, Migration(3, "broken", broken))
+    n = len(MIGRATIONS)
+    v2 = (*MIGRATIONS, Migration(n + 1, "events.note", add_note))
+    v3 = (*v2, Migration(n + 2, "broken", broken))
     with pytest.raises(RuntimeError, match="migration bug"):
         migrate(engine, v3)
-    with engine.connect() as conn:  # v2 is in, v3 left nothing behind (transactional DDL)
-        assert conn.execute(text("SELECT max(version) FROM schema_version")).scalar() == 2
+    with engine.connect() as conn:  # n+1 is in, n+2 left nothing behind (transactional DDL)
+        assert conn.execute(text("SELECT max(version) FROM schema_version")).scalar() == n + 1
         assert not inspect(conn).has_table("half_done")
         assert conn.execute(text("SELECT count(*) FROM events")).scalar() == 1
     assert "note" in _columns(url)["events"]

@@ -15,7 +15,7 @@ import numpy as np
 
 from server.devices.rig import RigHealth, SampleBlock
 from server.runs.cycles import CycleMetrics
-from server.spec import TestSpec
+from server.spec import InterlockLimits, TestSpec
 
 
 @dataclass(frozen=True)
@@ -161,9 +161,15 @@ class Interlocks:
 
     def link_timeout(self, silent_for_s: float) -> Trip | None:
         """Link health: no samples for longer than the timeout."""
-        if silent_for_s > self.lim.link_timeout_s:
-            return Trip("link_lost", {"no_samples_for_s": round(silent_for_s, 4)})
-        return None
+        return link_timeout(self.lim, silent_for_s)
+
+
+def link_timeout(limits: InterlockLimits, silent_for_s: float) -> Trip | None:
+    """Link health: no samples for longer than ``limits.link_timeout_s`` (also before the
+    run's first sample, when the per-run interlock state does not exist yet)."""
+    if silent_for_s > limits.link_timeout_s:
+        return Trip("link_lost", {"no_samples_for_s": round(silent_for_s, 4)})
+    return None
 
 
 def _dwell(

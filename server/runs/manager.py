@@ -28,7 +28,7 @@ from pydantic import BaseModel
 from server.devices.rig import Rig, RigError, SampleBlock
 from server.messages import Cycle, Page, RunInfo, State, StateInfo, TripMsg
 from server.runs.cycles import CycleAnalyzer, CycleMetrics
-from server.runs.interlocks import Interlocks, Trip
+from server.runs.interlocks import Interlocks, Trip, link_timeout
 from server.runs.state import ACTIVE, IllegalTransition, RunState, StateMachine, Transition
 from server.spec import TestSpec
 
@@ -343,18 +343,26 @@ class RigService:
 
     def _on_silence(self, silent_s: float) -> None:
         run = self.run
-        if run is not None and self.machine.state in ACTIVE and self._interlocks is not None:
-            trip = self._interlocks.link_timeout(silent_s)
+        if run is not None and self.machine.state in ACTIVE:
+            trip = link_timeout(run.spec.limits, silent_s)
             if trip is not None:
                 self.rig.stop()
                 self._trip(trip)
         elif silent_s > self.idle_link_timeout_s and self.link_ok:
+            age = self.rig.health().last_sample_age_s
+            if age is not None and age <= self.idle_link_timeout_s:
+                return  # the DSP streams only while running; its status says the link is alive
             self.link_ok = False
             self._event({"type": "link", "ok": False, "silent_s": round(silent_s, 3)})
 
     def _on_block(self, block: SampleBlock, now: float) -> None:
         run = self.run
         active = run is not None and self.machine.state in ACTIVE
+        if block.n == 0:  # a rig-side event without samples (a trip, a lost link)
+            if active and block.trip is not None:
+                self.rig.stop()
+                self._trip(Trip(block.trip, dict(block.trip_values)))
+            return
         self._rig_time_s = float(block.columns["t_s"][-1])
         if active and run is not None:
             if math.isnan(run.t_start_s):

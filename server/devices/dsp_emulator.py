@@ -1,0 +1,965 @@
+"""DSP emulator: the rig's firmware side of docs/dsp-protocol.md, on a pty, TCP or serial port.
+
+It runs the same plant and controller kernel as the simulated rig (``Simulation.run`` in
+real-time paced chunks of at most 5 ms = 50 ticks), behind the protocol, using the production
+codec (``encode_frame`` / ``FrameDecoder``) in both directions, so the host driver
+(``serial_dsp.SerialDspRig``) is tested against the bytes it will see on the real rig.
+
+Behaviour (section 10): after boot it sends ``0x00`` + HELLO (seq 0); CONFIGURE is validated
+(every range of section 8.2 plus the gain bounds of ``server.controllers.base``) and ACKed or
+NACKed; START/STOP follow the table of section 10.2; STATUS goes out at 10 Hz and on every
+change; SAMPLES pages hold up to 50 records; replies are queued ahead of HELLO, STATUS and
+SAMPLES, and the output is paced at ``--baud`` / 10 bytes/s through a 32 KiB TX buffer (pages
+that do not fit are dropped and counted in ``samples_dropped``, as on the DSP).
+
+Protections (every path that drives the coil checks them): START only from IDLE with a
+configuration; the kernel's travel guard (``travel_limit_m``) -> trip ``travel``; non-finite
+state -> ``internal``; closed loop, from ``ramp_s`` + 1 s: amplitude outside
+max(0.5 a, 10 um) for 0.5 s -> ``amplitude_band``; no host frame with a good CRC for longer
+than the heartbeat timeout while running -> ``heartbeat_lost``. A trip and a STOP switch the
+coil off at once (``controller.stop_drive()``): the emulator does not ramp down over
+``ramp_s`` (the conservative reading of section 10.3); there is no voltage sensor, so
+``overvoltage`` never fires.
+
+Events go to stdout, one line each, flushed: the first line names the port (``PTY
+/dev/pts/5``, ``LISTEN socket://127.0.0.1:7001`` or ``SERIAL <url>``); then e.g. ``START
+t=1.234``, ``TRIP travel t=...``, ``HEARTBEAT_LOST t=... silent_ms=503.2 driving=False``
+(``t`` is seconds since the emulator booted).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import math
+import os
+import select
+import signal
+import socket
+import sys
+import time
+import tty
+from collections import deque
+from dataclasses import dataclass
+from typing import Any, Final, Protocol, TextIO
+
+import numpy as np
+import serial
+from pydantic import ValidationError
+
+from server.controllers.base import Controller, ControllerKind, make_controller, parse_gains
+from server.controllers.layout import CP_KIND, KIND_OFF
+from server.devices.dsp_protocol import (
+    CRC_LEN,
+    HEADER,
+    HEADER_LEN,
+    MAX_RAW_FRAME_LEN,
+    MAX_WIRE_FRAME_LEN,
+    POSITION_COUNT_M,
+    PROTOCOL_VERSION,
+    SAMPLE_DTYPE,
+    Ack,
+    Capability,
+    ConfigFlags,
+    Configure,
+    ControllerCode,
+    Direction,
+    ErrorCode,
+    FrameDecoder,
+    Heartbeat,
+    HeartbeatFlags,
+    Hello,
+    Message,
+    Nack,
+    ProtocolError,
+    Samples,
+    Start,
+    State,
+    Status,
+    StatusFlags,
+    Stop,
+    Trip,
+    cobs_decode,
+    cobs_encode,
+    crc32,
+    direction_of,
+    encode_frame,
+    encode_raw_frame,
+    next_seq,
+    samples_per_page,
+)
+from server.devices.kernel import OUT_AMP, OUT_U, OUT_XM, TRIP_NONE, TRIP_TRAVEL
+from server.devices.params import RigParams
+from server.devices.simulator import Simulation
+
+FIRMWARE_ID: Final = "hfrr-dsp-emulator 1.0"
+CAPABILITIES: Final = (
+    Capability.OPEN_LOOP
+    | Capability.PI
+    | Capability.PR
+    | Capability.DAC
+    | Capability.FRICTION_SENSOR
+    | Capability.NORMAL_FORCE_SENSOR
+    | Capability.DECIMATION
+)
+CHUNK_TICKS: Final = 50  # control ticks per kernel call (5 ms at 10 kHz)
+STATUS_PERIOD_S: Final = 0.1
+TX_BUFFER_BYTES: Final = 32 * 1024
+MAX_TRAVEL_M: Final = 5e-3  # mechanical travel of the shaft
+MAX_RAMP_S: Final = 600.0
+MAX_HEARTBEAT_TIMEOUT_MS: Final = 60_000
+BAND_SETTLE_S: Final = 1.0
+BAND_DWELL_S: Final = 0.5
+BAND_MIN_M: Final = 10e-6
+
+_KINDS: Final = {
+    ControllerCode.OPEN_LOOP: ControllerKind.OPEN_LOOP,
+    ControllerCode.PI: ControllerKind.PI,
+    ControllerCode.PR: ControllerKind.PR,
+    ControllerCode.DAC: ControllerKind.DAC,
+}
+#: CONFIGURE payload offsets of the gain fields (for NACK bad_value details).
+_GAIN_OFFSETS: Final = {"kp": 8, "ki": 12, "kpb": 16, "kib": 20, "voltage_amplitude_v": 32}
+
+
+# ---------------------------------------------------------------------------------------------
+# Transports
+# ---------------------------------------------------------------------------------------------
+
+
+class Transport(Protocol):
+    """A byte pipe to the host: non-blocking ``read`` and ``write``."""
+
+    def fileno(self) -> int | None:
+        """A descriptor to wait on for input, or None (then the loop just sleeps)."""
+        ...
+
+    def read(self) -> bytes:
+        """Whatever has arrived (b"" if nothing); never blocks."""
+        ...
+
+    def write(self, data: bytes) -> int:
+        """Bytes accepted (0 when the output is full); never blocks."""
+        ...
+
+    def close(self) -> None: ...
+
+
+class PtyTransport:
+    """A pseudo-terminal: the emulator owns the master; the host opens ``path`` (the slave).
+
+    The slave is put in raw mode (no echo, no line discipline) and kept open by the emulator,
+    so that the host can close and reopen it without the master seeing an end of file.
+    """
+
+    def __init__(self) -> None:
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave)
+        os.set_blocking(self.master, False)
+        self.path = os.ttyname(self.slave)
+
+    def fileno(self) -> int | None:
+        return self.master
+
+    def read(self) -> bytes:
+        try:
+            return os.read(self.master, 65536)
+        except (BlockingIOError, InterruptedError):
+            return b""
+        except OSError:  # EIO: no slave open (we hold one, so only while closing)
+            return b""
+
+    def write(self, data: bytes) -> int:
+        try:
+            return os.write(self.master, data)
+        except (BlockingIOError, InterruptedError):
+            return 0
+
+    def close(self) -> None:
+        for fd in (self.master, self.slave):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+
+class TcpServerTransport:
+    """Listens on ``host:port``; serves one host connection at a time (the host uses the
+    pyserial URL ``socket://host:port``). Without a host the output goes nowhere."""
+
+    def __init__(self, host: str, port: int) -> None:
+        self.sock = socket.create_server((host, port))
+        self.sock.setblocking(False)
+        self.address = self.sock.getsockname()[:2]
+        self.conn: socket.socket | None = None
+        self.on_event: Any = None
+
+    def fileno(self) -> int | None:
+        return self.conn.fileno() if self.conn is not None else self.sock.fileno()
+
+    def read(self) -> bytes:
+        if self.conn is None:
+            try:
+                conn, peer = self.sock.accept()
+            except (BlockingIOError, InterruptedError):
+                return b""
+            conn.setblocking(False)
+            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self.conn = conn
+            if self.on_event:
+                self.on_event(f"HOST connected from {peer[0]}:{peer[1]}")
+            return b""
+        try:
+            data = self.conn.recv(65536)
+        except (BlockingIOError, InterruptedError):
+            return b""
+        except OSError:
+            data = b""
+        if not data:
+            self._drop()
+        return data
+
+    def write(self, data: bytes) -> int:
+        if self.conn is None:
+            return len(data)
+        try:
+            return self.conn.send(data)
+        except (BlockingIOError, InterruptedError):
+            return 0
+        except OSError:
+            self._drop()
+            return len(data)
+
+    def _drop(self) -> None:
+        if self.conn is not None:
+            self.conn.close()
+            self.conn = None
+            if self.on_event:
+                self.on_event("HOST disconnected")
+
+    def close(self) -> None:
+        self._drop()
+        self.sock.close()
+
+
+class SerialTransport:
+    """Any other pyserial URL (a real port on a null-modem cable to the host, say)."""
+
+    def __init__(self, url: str, baud: int) -> None:
+        self.port = serial.serial_for_url(url, baudrate=baud, timeout=0, write_timeout=0)
+
+    def fileno(self) -> int | None:
+        fileno = getattr(self.port, "fileno", None)
+        try:
+            return int(fileno()) if callable(fileno) else None
+        except Exception:  # URL handlers without a descriptor
+            return None
+
+    def read(self) -> bytes:
+        return bytes(self.port.read(65536))
+
+    def write(self, data: bytes) -> int:
+        return int(self.port.write(data) or 0)
+
+    def close(self) -> None:
+        self.port.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# Receiving: the production decoder, plus the header of each rejected frame (for its NACK)
+# ---------------------------------------------------------------------------------------------
+
+
+class _HostDecoder(FrameDecoder):
+    """:class:`FrameDecoder` that also keeps (seq, type, error) of every rejected frame whose
+    header could be read, so that the DSP can NACK it (section 11, from step 3 on)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.rejected: list[tuple[int, int, ProtocolError]] = []
+
+    def _end_frame(self, out: list[tuple[int, Message]]) -> None:
+        frame = b"" if self._overflow else bytes(self._buf)
+        before = self.errors
+        super()._end_frame(out)
+        err = self.last_error
+        if not frame or self.errors == before or err is None:
+            return
+        if err.code == ErrorCode.BAD_FRAMING:
+            return
+        try:
+            raw = cobs_decode(frame)
+        except ProtocolError:
+            return
+        if not HEADER_LEN + CRC_LEN <= len(raw) <= MAX_RAW_FRAME_LEN:
+            return  # step 2: counted, no NACK
+        _version, msg_type, _length, seq = HEADER.unpack_from(raw, 0)
+        self.rejected.append((seq, msg_type, err))
+
+
+# ---------------------------------------------------------------------------------------------
+# Emulator
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Faults:
+    """Fault injection. Times are seconds after the first accepted START (``None``: off)."""
+
+    corrupt_fraction: float = 0.0  # probability that a byte sent is replaced
+    drop_fraction: float = 0.0  # probability that a frame sent is lost (its seq is used)
+    stall_after_s: float | None = None  # freeze (no I/O, no loop) for stall_for_s
+    stall_for_s: float = 1.0
+    die_after_s: float | None = None  # os._exit: the port closes abruptly
+    ignore_heartbeats: bool = False  # HEARTBEAT frames do not feed the watchdog
+    protocol_version: int = PROTOCOL_VERSION  # version in HELLO and in every header sent
+    garbage_at_connect_s: float = 0.0  # random bytes instead of frames for this long
+
+
+class _TxQueue:
+    """Outgoing messages by priority: ACK/NACK, then HELLO, then STATUS, then SAMPLES.
+
+    SAMPLES pages are held in a buffer of ``capacity`` bytes; a page that does not fit is
+    dropped (never sent, no seq used) and counted by the caller.
+    """
+
+    def __init__(self, capacity: int) -> None:
+        self.capacity = capacity
+        self.replies: deque[Message] = deque(maxlen=64)
+        self.hello: deque[Message] = deque(maxlen=2)
+        self.status: deque[Message] = deque(maxlen=4)
+        self.pages: deque[Samples] = deque()
+        self.page_bytes = 0
+
+    def push_page(self, page: Samples) -> bool:
+        size = 24 + 20 * page.count
+        if self.page_bytes + size > self.capacity:
+            return False
+        self.pages.append(page)
+        self.page_bytes += size
+        return True
+
+    def pop(self) -> Message | None:
+        for q in (self.replies, self.hello, self.status):
+            if q:
+                return q.popleft()
+        if self.pages:
+            page = self.pages.popleft()
+            self.page_bytes -= 24 + 20 * page.count
+            return page
+        return None
+
+
+class DspEmulator:
+    """The DSP side of the protocol over a :class:`Transport`; :meth:`run` loops until
+    :meth:`request_exit` (SIGTERM/SIGINT)."""
+
+    def __init__(
+        self,
+        transport: Transport,
+        *,
+        faults: Faults | None = None,
+        baud: int = 3_000_000,
+        heartbeat_timeout_ms: int | None = None,
+        normal_force_n: float = 6.0,
+        seed: int = 0,
+        firmware_id: str = FIRMWARE_ID,
+        out: TextIO | None = None,
+    ) -> None:
+        self.transport = transport
+        self.faults = faults or Faults()
+        self.baud = baud
+        self.heartbeat_override_ms = heartbeat_timeout_ms
+        self.normal_force_n = normal_force_n
+        self.firmware_id = firmware_id
+        self.out = out or sys.stdout
+        self.rng = np.random.default_rng(seed)
+        self.rig = RigParams()
+        self.period_s = self.rig.control_period_s
+        self.rate_hz = round(1.0 / self.period_s)
+        idle = make_controller(
+            ControllerKind.OPEN_LOOP,
+            {"voltage_amplitude_v": 0.0},
+            frequency_hz=50.0,
+            amplitude_m=0.0,
+            period_s=self.period_s,
+        )
+        idle.stop_drive()
+        self.sim = Simulation(idle, rig=self.rig, normal_force_n=normal_force_n)
+        # compile (or load) the kernel now, before the port is announced: a cold numba cache
+        # takes seconds, during which a booted DSP would have said nothing
+        self.sim.run(CHUNK_TICKS)
+        self.decoder = _HostDecoder()
+        self.tx = _TxQueue(TX_BUFFER_BYTES)
+        self.state = State.IDLE
+        self.trip_mask = Trip.NONE
+        self.config: Configure | None = None
+        self.rx_errors = 0
+        self.samples_sent = 0
+        self.samples_dropped = 0
+        self.frames_sent = 0
+        self.bytes_sent = 0
+        self.overruns = 0
+        self._seq = 0
+        self._inflight = b""
+        self._budget = 0.0
+        self._running = True
+        self._boot = time.monotonic()
+        self._booted = False  # HELLO sent (after the garbage phase)
+        self._wall0 = self._boot
+        self._k0 = 0
+        self._tx_last = self._boot
+        self._next_status = self._boot
+        self._last_host = self._boot
+        self._first_start: float | None = None
+        self._stalled = False
+        self._k_start = 0
+        self._acc: list[np.ndarray] = []
+        self._acc_n = 0
+        self._acc_first = 0
+        self._band_since: int | None = None
+
+    # -- helpers ------------------------------------------------------------------------
+    def say(self, line: str) -> None:
+        """One event line on stdout, flushed."""
+        print(line, file=self.out, flush=True)
+
+    def now_s(self) -> float:
+        """Seconds since boot."""
+        return time.monotonic() - self._boot
+
+    @property
+    def controller(self) -> Controller:
+        return self.sim.controller
+
+    @property
+    def driving(self) -> bool:
+        """True while the controller's output is on."""
+        return int(self.controller.cp[CP_KIND]) != KIND_OFF
+
+    @property
+    def heartbeat_timeout_s(self) -> float:
+        ms = self.heartbeat_override_ms
+        if ms is None:
+            ms = self.config.heartbeat_timeout_ms if self.config is not None else 500
+        return ms / 1000.0
+
+    @property
+    def decimation(self) -> int:
+        return self.config.decimation if self.config is not None else 1
+
+    def request_exit(self, *_: object) -> None:
+        self._running = False
+
+    def status(self) -> Status:
+        flags = StatusFlags.NONE
+        if self.config is not None:
+            flags |= StatusFlags.CONFIGURED
+        if self.driving:
+            flags |= StatusFlags.OUTPUT_ACTIVE
+        return Status(
+            state=self.state,
+            flags=flags,
+            trip_mask=self.trip_mask,
+            rx_errors=min(self.rx_errors, 2**32 - 1),
+            samples_sent=self.samples_sent,
+            samples_dropped=min(self.samples_dropped, 2**32 - 1),
+        )
+
+    def hello(self) -> Hello:
+        return Hello(self.faults.protocol_version, self.firmware_id, CAPABILITIES, self.rate_hz)
+
+    def queue_status(self) -> None:
+        self.tx.status.append(self.status())
+
+    def nack(self, seq: int, msg_type: int, error: ErrorCode, detail: int = 0) -> None:
+        self.rx_errors += 1
+        self.tx.replies.append(Nack(seq, msg_type, error, min(max(detail, 0), 0xFFFF)))
+
+    # -- main loop ----------------------------------------------------------------------
+    def run(self) -> int:
+        """Serve until asked to exit; the coil is off on the way out. Returns 0."""
+        try:
+            while self._running:
+                now = time.monotonic()
+                self._faults(now)
+                self._receive(now)
+                self._watchdog(now)
+                self._simulate(now)
+                if self._booted and now >= self._next_status:
+                    self.queue_status()
+                    self._next_status = max(self._next_status + STATUS_PERIOD_S, now)
+                self._transmit(now)
+                self._wait()
+        finally:
+            self.controller.stop_drive()
+            self.say(
+                f"EXIT t={self.now_s():.4f} frames_sent={self.frames_sent} "
+                f"bytes_sent={self.bytes_sent} rx_errors={self.rx_errors} "
+                f"overruns={self.overruns} driving={self.driving}"
+            )
+        return 0
+
+    def _wait(self) -> None:
+        """Sleep until the next chunk is due or host bytes arrive."""
+        due = self._wall0 + (self.sim.k - self._k0 + CHUNK_TICKS) * self.period_s
+        timeout = min(max(0.0, due - time.monotonic()), 0.005)
+        fd = self.transport.fileno()
+        if fd is None:
+            time.sleep(timeout)
+            return
+        with contextlib.suppress(InterruptedError, OSError, ValueError):
+            select.select([fd], [], [], timeout)
+
+    def _faults(self, now: float) -> None:
+        f = self.faults
+        if self._first_start is None:
+            return
+        run_s = now - self._first_start
+        if f.die_after_s is not None and run_s >= f.die_after_s:
+            self.say(f"DIE t={self.now_s():.4f} run_s={run_s:.4f}")
+            os._exit(3)
+        if f.stall_after_s is not None and not self._stalled and run_s >= f.stall_after_s:
+            self._stalled = True
+            self.say(f"STALL t={self.now_s():.4f} for_s={f.stall_for_s}")
+            time.sleep(f.stall_for_s)
+            self._rebase(time.monotonic())
+            self._tx_last = time.monotonic()
+            self.say(f"STALL_END t={self.now_s():.4f}")
+
+    def _rebase(self, now: float) -> None:
+        self._wall0 = now
+        self._k0 = self.sim.k
+
+    # -- receiving ----------------------------------------------------------------------
+    def _receive(self, now: float) -> None:
+        data = self.transport.read()
+        if not data or not self._booted:
+            return  # before HELLO (garbage phase) the host is not listened to
+        before = self.decoder.errors
+        frames = self.decoder.feed(data)
+        rejected, self.decoder.rejected = self.decoder.rejected, []
+        self.rx_errors += self.decoder.errors - before
+        for seq, msg_type, err in rejected:
+            if err.code != ErrorCode.BAD_CRC:
+                self._last_host = now  # a good CRC: the host is alive
+            self.tx.replies.append(Nack(seq, msg_type, err.code, min(err.detail, 0xFFFF)))
+        for seq, msg in frames:
+            if not (self.faults.ignore_heartbeats and isinstance(msg, Heartbeat)):
+                self._last_host = now
+            self._handle(seq, msg, now)
+
+    def _handle(self, seq: int, msg: Message, now: float) -> None:
+        if direction_of(msg.TYPE) is Direction.DSP_TO_HOST:
+            self.nack(seq, int(msg.TYPE), ErrorCode.UNKNOWN_TYPE)
+        elif isinstance(msg, Heartbeat):
+            if msg.flags & HeartbeatFlags.REQUEST_HELLO:
+                self.tx.hello.append(self.hello())
+            if msg.flags & HeartbeatFlags.REQUEST_STATUS:
+                self.queue_status()
+        elif isinstance(msg, Configure):
+            self._on_configure(seq, msg)
+        elif isinstance(msg, Start):
+            self._on_start(seq, now)
+        elif isinstance(msg, Stop):
+            self._on_stop(seq)
+
+    def _on_configure(self, seq: int, msg: Configure) -> None:
+        if self.state in (State.RUNNING, State.STOPPING):
+            self.nack(seq, int(msg.TYPE), ErrorCode.BUSY)
+            return
+        bad = self._check_configure(msg)
+        if bad is not None:
+            offset, why = bad
+            self.say(f"NACK CONFIGURE bad_value offset={offset} {why}")
+            self.nack(seq, int(msg.TYPE), ErrorCode.BAD_VALUE, offset)
+            return
+        self.config = msg
+        self.tx.replies.append(Ack(seq, int(msg.TYPE)))
+        self.say(
+            f"CONFIGURE t={self.now_s():.4f} controller={_KINDS[msg.controller].value} "
+            f"f_hz={msg.frequency_hz:g} a_um={msg.amplitude_m * 1e6:g} ramp_s={msg.ramp_s:g} "
+            f"travel_um={msg.travel_limit_m * 1e6:g} heartbeat_ms={msg.heartbeat_timeout_ms} "
+            f"decimation={msg.decimation}"
+        )
+        self.queue_status()
+
+    def _check_configure(self, c: Configure) -> tuple[int, str] | None:
+        """What the DSP checks beyond the decoder: (payload offset, why) or None."""
+        if c.controller not in _KINDS or not CAPABILITIES & (1 << int(c.controller)):
+            return 0, f"controller {c.controller} not implemented"
+        if c.frequency_hz > self.rate_hz / 4:
+            return 24, f"frequency_hz={c.frequency_hz} above sample_rate_hz/4"
+        if c.decimation > 1 and not CAPABILITIES & Capability.DECIMATION:
+            return 2, "decimation needs the DECIMATION capability"
+        if c.heartbeat_timeout_ms > MAX_HEARTBEAT_TIMEOUT_MS:
+            return 4, f"heartbeat_timeout_ms={c.heartbeat_timeout_ms} above 60000"
+        if c.ramp_s > MAX_RAMP_S:
+            return 36, f"ramp_s={c.ramp_s} above {MAX_RAMP_S}"
+        if c.travel_limit_m > MAX_TRAVEL_M:
+            return 40, f"travel_limit_m={c.travel_limit_m} beyond the mechanical travel"
+        try:
+            self._gains(c)
+        except ValidationError as exc:
+            name = str(exc.errors()[0]["loc"][0])
+            return _GAIN_OFFSETS.get(name, 8), f"{name}: {exc.errors()[0]['msg']}"
+        return None
+
+    @staticmethod
+    def _gains(c: Configure) -> Any:
+        kind = _KINDS[c.controller]
+        if kind is ControllerKind.OPEN_LOOP:
+            return parse_gains(kind, {"voltage_amplitude_v": c.voltage_amplitude_v})
+        if kind is ControllerKind.DAC:
+            return parse_gains(kind, {"kp": c.kp, "ki": c.ki, "kpb": c.kpb, "kib": c.kib})
+        return parse_gains(kind, {"kp": c.kp, "ki": c.ki})
+
+    def _on_start(self, seq: int, now: float) -> None:
+        c = self.config
+        if c is None:
+            self.nack(seq, int(Start.TYPE), ErrorCode.NOT_CONFIGURED)
+            return
+        if self.state is not State.IDLE:
+            self.nack(seq, int(Start.TYPE), ErrorCode.BUSY)
+            return
+        sim = self.sim
+        ctrl = make_controller(
+            _KINDS[c.controller],
+            self._gains(c),
+            frequency_hz=c.frequency_hz,
+            amplitude_m=c.amplitude_m,
+            ramp_s=c.ramp_s,
+            bus_voltage_v=min(c.voltage_limit_v, self.rig.bus_voltage_v),
+            period_s=self.period_s,
+            window="hamming" if c.flags & ConfigFlags.HAMMING_WINDOW else "rect",
+            antiwindup=bool(c.flags & ConfigFlags.ANTIWINDUP),
+            t0_s=sim.k * self.period_s,
+        )
+        sim.controller = ctrl
+        sim.normal_force_n = self.normal_force_n
+        sim.x_limit_m = c.travel_limit_m
+        sim.refresh_substeps()
+        self._k_start = sim.k
+        self.samples_sent = 0
+        self.samples_dropped = 0
+        self._acc = []
+        self._acc_n = 0
+        self._acc_first = 0
+        self._band_since = None
+        self._last_host = now
+        self.state = State.RUNNING
+        if self._first_start is None:
+            self._first_start = now
+        self.tx.replies.append(Ack(seq, int(Start.TYPE)))
+        self.queue_status()
+        self.say(f"START t={self.now_s():.4f} k={sim.k}")
+
+    def _on_stop(self, seq: int) -> None:
+        was = self.state
+        if was in (State.RUNNING, State.STOPPING):
+            self._coil_off()
+        self.trip_mask = Trip.NONE
+        self.state = State.IDLE
+        self.tx.replies.append(Ack(seq, int(Stop.TYPE)))
+        if was is not State.IDLE:
+            self.queue_status()
+            self.say(f"STOP t={self.now_s():.4f} from={was.name.lower()} driving={self.driving}")
+
+    def _coil_off(self) -> None:
+        """Output off now, travel guard disarmed, last partial page sent."""
+        self.controller.stop_drive()
+        self.sim.x_limit_m = math.inf
+        self._flush_pages(final=True)
+
+    def _trip(self, bit: Trip, why: str) -> None:
+        self._coil_off()
+        self.trip_mask |= bit
+        self.state = State.TRIPPED
+        self.queue_status()
+        self.say(f"TRIP {why} t={self.now_s():.4f} driving={self.driving}")
+
+    def _watchdog(self, now: float) -> None:
+        if self.state not in (State.RUNNING, State.STOPPING):
+            return
+        silent = now - self._last_host
+        if silent > self.heartbeat_timeout_s:
+            run_t = (self.sim.k - self._k_start) * self.period_s
+            self._trip(Trip.HEARTBEAT_LOST, "heartbeat_lost")
+            self.say(
+                f"HEARTBEAT_LOST t={self.now_s():.4f} run_t={run_t:.4f} "
+                f"silent_ms={silent * 1000:.1f} timeout_ms={self.heartbeat_timeout_s * 1000:.0f} "
+                f"driving={self.driving}"
+            )
+
+    # -- simulating and streaming -------------------------------------------------------
+    def _simulate(self, now: float) -> None:
+        due = self._k0 + int((now - self._wall0) * self.rate_hz) - self.sim.k
+        if due > 0.1 * self.rate_hz:  # more than 100 ms behind: count it and re-base
+            self.overruns += 1
+            self._rebase(now)
+            due = CHUNK_TICKS
+        while due > 0:
+            n = min(due, CHUNK_TICKS)
+            self._run_chunk(n)
+            due -= n
+
+    def _run_chunk(self, n: int) -> None:
+        sim = self.sim
+        k0 = sim.k
+        block = sim.run(n)
+        if self.state is not State.RUNNING:
+            return
+        d = block.data
+        rel = np.arange(k0, k0 + block.n) - self._k_start
+        dec = self.decimation
+        keep = rel % dec == 0
+        if np.any(keep):
+            rec = np.empty(int(np.count_nonzero(keep)), dtype=SAMPLE_DTYPE)
+            counts = np.rint(d[OUT_XM][keep] / POSITION_COUNT_M)
+            rec["position_counts"] = np.clip(counts, -(2**31), 2**31 - 1)
+            rec["voltage_v"] = d[OUT_U][keep]
+            rec["friction_n"] = block.friction_sensor_n[keep]
+            rec["normal_force_n"] = block.normal_force_sensor_n[keep]
+            rec["amplitude_m"] = d[OUT_AMP][keep]
+            if self._acc_n == 0:
+                self._acc_first = int(rel[keep][0])
+            self._acc.append(rec)
+            self._acc_n += rec.shape[0]
+        if block.trip_code != TRIP_NONE:
+            bit = Trip.TRAVEL if block.trip_code == TRIP_TRAVEL else Trip.INTERNAL
+            self._trip(bit, "travel" if bit == Trip.TRAVEL else "internal")
+            return
+        if self._band_check(rel, d[OUT_AMP]):
+            self._trip(Trip.AMPLITUDE_BAND, "amplitude_band")
+            return
+        self._flush_pages(final=False)
+
+    def _band_check(self, rel: np.ndarray, amp: np.ndarray) -> bool:
+        """Closed loop only: True when the amplitude has been out of band for 0.5 s."""
+        c = self.config
+        if c is None or c.controller == ControllerCode.OPEN_LOOP:
+            return False
+        start = round((c.ramp_s + BAND_SETTLE_S) * self.rate_hz)
+        sel = rel >= start
+        if not np.any(sel):
+            return False
+        band = max(0.5 * c.amplitude_m, BAND_MIN_M)
+        out = np.abs(amp[sel] - c.amplitude_m) > band
+        ticks = rel[sel]
+        if not out[-1]:
+            self._band_since = None
+            return False
+        inside = np.flatnonzero(~out)
+        if inside.size:
+            self._band_since = int(ticks[inside[-1] + 1])
+        elif self._band_since is None:
+            self._band_since = int(ticks[0])
+        return (int(ticks[-1]) - self._band_since) * self.period_s >= BAND_DWELL_S
+
+    def _flush_pages(self, *, final: bool) -> None:
+        """Queue full pages (and, if ``final``, the last partial one)."""
+        if self._acc_n == 0:
+            return
+        per_page = samples_per_page(self.decimation, self.rate_hz)
+        if self._acc_n < per_page and not final:
+            return
+        rec = np.concatenate(self._acc) if len(self._acc) > 1 else self._acc[0]
+        first = self._acc_first
+        dec = self.decimation
+        j = 0
+        while rec.shape[0] - j >= per_page or (final and j < rec.shape[0]):
+            part = rec[j : j + per_page]
+            page = Samples(first + j * dec, dec, part)
+            if self.tx.push_page(page):
+                self.samples_sent += page.count
+            else:
+                self.samples_dropped += page.count
+            j += part.shape[0]
+        rest = rec[j:]
+        self._acc = [rest] if rest.shape[0] else []
+        self._acc_n = int(rest.shape[0])
+        self._acc_first = first + j * dec
+
+    # -- transmitting -------------------------------------------------------------------
+    def _encode(self, msg: Message) -> bytes:
+        """Wire bytes with the next seq; another ``--protocol-version`` patches the header."""
+        seq = self._seq
+        self._seq = next_seq(seq)
+        version = self.faults.protocol_version
+        if version == PROTOCOL_VERSION or isinstance(msg, Hello):
+            return encode_frame(msg, seq)
+        raw = bytearray(encode_raw_frame(msg, seq)[:-CRC_LEN])
+        raw[0] = version & 0xFF
+        raw += crc32(raw).to_bytes(4, "little")
+        return cobs_encode(raw) + b"\x00"
+
+    def _transmit(self, now: float) -> None:
+        rate = self.baud / 10.0
+        cap = max(2.0 * MAX_WIRE_FRAME_LEN, 0.02 * rate)
+        self._budget = min(self._budget + (now - self._tx_last) * rate, cap)
+        self._budget = max(self._budget, 0.0)
+        self._tx_last = now
+        if not self._booted:
+            garbage_for = self.faults.garbage_at_connect_s
+            if now - self._boot < garbage_for:
+                n = int(min(self._budget, 4096))
+                if n > 0:
+                    self.bytes_sent += self.transport.write(self.rng.bytes(n))
+                    self._budget -= n
+                return
+            self._booted = True
+            self._inflight = b"\x00"  # a delimiter first: the host discards what it had
+            self.tx.hello.append(self.hello())
+            self.say(
+                f"BOOT t={self.now_s():.4f} firmware={self.firmware_id!r} "
+                f"protocol={self.faults.protocol_version} rate_hz={self.rate_hz}"
+            )
+        while self._budget >= 1.0:
+            if not self._inflight:
+                msg = self.tx.pop()
+                if msg is None:
+                    return
+                frame = self._encode(msg)
+                self.frames_sent += 1
+                if self.faults.drop_fraction > 0 and self.rng.random() < self.faults.drop_fraction:
+                    continue
+                self._inflight = self._corrupt(frame)
+            n = self.transport.write(self._inflight[: int(self._budget)])
+            if n <= 0:
+                return
+            self.bytes_sent += n
+            self._budget -= n
+            self._inflight = self._inflight[n:]
+
+    def _corrupt(self, frame: bytes) -> bytes:
+        f = self.faults.corrupt_fraction
+        if f <= 0:
+            return frame
+        arr = np.frombuffer(frame, dtype=np.uint8).copy()
+        hit = self.rng.random(arr.size) < f
+        if np.any(hit):
+            arr[hit] ^= self.rng.integers(1, 256, int(np.count_nonzero(hit)), dtype=np.uint8)
+        return arr.tobytes()
+
+
+# ---------------------------------------------------------------------------------------------
+# CLI
+# ---------------------------------------------------------------------------------------------
+
+
+def _fraction(text: str) -> float:
+    v = float(text)
+    if not 0.0 <= v <= 1.0:
+        raise argparse.ArgumentTypeError(f"{text} is not a fraction in [0, 1]")
+    return v
+
+
+def _nonneg(text: str) -> float:
+    v = float(text)
+    if not v >= 0.0:
+        raise argparse.ArgumentTypeError(f"{text} must be >= 0")
+    return v
+
+
+def configure_parser(p: argparse.ArgumentParser) -> None:
+    """Options of ``hfrr dsp-emulator`` (see docs/dsp-protocol.md, "Serial rig")."""
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument(
+        "--pty",
+        action="store_true",
+        help="open a pseudo-terminal; its path is the first stdout line: 'PTY /dev/pts/N'",
+    )
+    where.add_argument(
+        "--url",
+        help="socket://HOST:PORT listens there for one host at a time (port 0: any, printed "
+        "as 'LISTEN socket://HOST:PORT'); any other pyserial URL or device is opened as is",
+    )
+    p.add_argument(
+        "--baud", type=int, default=3_000_000, help="UART rate; output paced at baud/10 B/s"
+    )
+    p.add_argument(
+        "--heartbeat-timeout-ms",
+        type=int,
+        default=None,
+        help="watchdog timeout, ms (default: the one in CONFIGURE)",
+    )
+    p.add_argument("--normal-force-n", type=float, default=6.0, help="dead-weight load, N")
+    p.add_argument("--firmware-id", default=FIRMWARE_ID)
+    f = p.add_argument_group("fault injection (times are s after the first START)")
+    f.add_argument(
+        "--corrupt-fraction", type=_fraction, default=0.0, help="fraction of bytes sent corrupted"
+    )
+    f.add_argument(
+        "--drop-fraction", type=_fraction, default=0.0, help="fraction of frames sent lost"
+    )
+    f.add_argument("--stall-after-s", type=_nonneg, default=None, help="freeze the emulator then")
+    f.add_argument("--stall-for-s", type=_nonneg, default=1.0, help="... for this long, s")
+    f.add_argument("--die-after-s", type=_nonneg, default=None, help="exit abruptly then")
+    f.add_argument(
+        "--ignore-heartbeats",
+        action="store_true",
+        help="HEARTBEAT frames do not feed the watchdog (their requests are still answered)",
+    )
+    f.add_argument(
+        "--protocol-version",
+        type=int,
+        default=PROTOCOL_VERSION,
+        help="version sent (mismatch tests)",
+    )
+    f.add_argument(
+        "--garbage-at-connect",
+        type=_nonneg,
+        nargs="?",
+        const=math.inf,
+        default=0.0,
+        metavar="S",
+        help="send random bytes instead of frames for S s after boot (no S: for ever)",
+    )
+    f.add_argument("--seed", type=int, default=0, help="seed of the fault injection")
+
+
+def run_from_args(args: argparse.Namespace) -> int:
+    """Open the port, print where it is, serve until SIGTERM/SIGINT. Returns the exit code."""
+    if not 1 <= args.protocol_version <= 255:
+        print("hfrr dsp-emulator: --protocol-version must be in 1..255", file=sys.stderr)
+        return 2
+    transport: Transport
+    try:
+        if args.pty:
+            pty_t = PtyTransport()
+            transport, where = pty_t, f"PTY {pty_t.path}"
+        elif str(args.url).startswith("socket://"):
+            host, _, port = str(args.url)[len("socket://") :].rpartition(":")
+            tcp = TcpServerTransport(host or "127.0.0.1", int(port))
+            transport, where = tcp, f"LISTEN socket://{tcp.address[0]}:{tcp.address[1]}"
+        else:
+            transport, where = SerialTransport(args.url, args.baud), f"SERIAL {args.url}"
+    except (OSError, ValueError, serial.SerialException) as exc:
+        print(f"hfrr dsp-emulator: cannot open the port: {exc}", file=sys.stderr)
+        return 2
+    faults = Faults(
+        corrupt_fraction=args.corrupt_fraction,
+        drop_fraction=args.drop_fraction,
+        stall_after_s=args.stall_after_s,
+        stall_for_s=args.stall_for_s,
+        die_after_s=args.die_after_s,
+        ignore_heartbeats=args.ignore_heartbeats,
+        protocol_version=args.protocol_version,
+        garbage_at_connect_s=args.garbage_at_connect,
+    )
+    emu = DspEmulator(
+        transport,
+        faults=faults,
+        baud=args.baud,
+        heartbeat_timeout_ms=args.heartbeat_timeout_ms,
+        normal_force_n=args.normal_force_n,
+        seed=args.seed,
+        firmware_id=args.firmware_id,
+    )
+    if isinstance(transport, TcpServerTransport):
+        transport.on_event = emu.say
+    emu.say(where)
+    signal.signal(signal.SIGTERM, emu.request_exit)
+    signal.signal(signal.SIGINT, emu.request_exit)
+    try:
+        return emu.run()
+    finally:
+        transport.close()

@@ -1,0 +1,574 @@
+"""The serial DSP link against the DSP emulator, over real pseudo-terminals (and TCP).
+
+Every test starts ``hfrr dsp-emulator`` as a subprocess and talks to it through the
+production driver (``SerialDspRig``), either directly or through a real ``hfrr serve``.
+Decoder property tests live in tests/test_dsp_protocol.py.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+import pytest
+from websockets.sync.client import ClientConnection, connect
+
+from server.devices.rig import DriveConfig, RigError, SampleBlock
+from server.devices.serial_dsp import SerialDspRig
+from server.devices.sim_rig import SimulatedRig
+from tests.conftest import Server, start_server, wait_for
+
+pytestmark = pytest.mark.timeout(120)
+
+DAC_CONFIG = DriveConfig(
+    controller="dac",
+    frequency_hz=50.0,
+    amplitude_m=200e-6,
+    normal_force_n=6.0,
+    ramp_s=0.3,
+    travel_limit_m=1e-3,
+)
+DAC_SPEC = {"controller": "dac", "frequency_hz": 50, "amplitude_um": 200, "ramp_s": 0.3}
+TERMINAL = {"completed", "stopped", "aborted", "tripped", "failed"}
+
+
+# ---------------------------------------------------------------------------------------------
+# The emulator as a subprocess
+# ---------------------------------------------------------------------------------------------
+
+
+class Emulator:
+    """``hfrr dsp-emulator`` with its stdout lines collected (arrival time, text)."""
+
+    def __init__(self, *args: str, pty: bool = True, wait: bool = True) -> None:
+        cmd = [sys.executable, "-m", "server.cli", "dsp-emulator", *(["--pty"] if pty else [])]
+        self.proc = subprocess.Popen(
+            [*cmd, *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1
+        )
+        self.lines: list[tuple[float, str]] = []
+        self._eof = False
+        self._cv = threading.Condition()
+        threading.Thread(target=self._pump, daemon=True).start()
+        self.url = self.path = ""
+        if wait:
+            self.ready()
+
+    def ready(self) -> Emulator:
+        """Wait for the first line, which names the port: ``url`` (and ``path`` for a pty)."""
+        _, first = self.wait_line(lambda s: s.startswith(("PTY ", "LISTEN ", "SERIAL ")), 60.0)
+        self.url = self.path = first.split()[1]
+        return self
+
+    def _pump(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            with self._cv:
+                self.lines.append((time.monotonic(), line.rstrip("\n")))
+                self._cv.notify_all()
+        with self._cv:
+            self._eof = True
+            self._cv.notify_all()
+
+    def wait_line(
+        self, pred: Callable[[str], bool], timeout: float = 10.0, nth: int = 1
+    ) -> tuple[float, str]:
+        """The ``nth`` line (arrival time, text) matching ``pred``; fails after ``timeout``."""
+        deadline = time.monotonic() + timeout
+        with self._cv:
+            while True:
+                hits = [(at, text) for at, text in self.lines if pred(text)]
+                if len(hits) >= nth:
+                    return hits[nth - 1]
+                left = deadline - time.monotonic()
+                if left <= 0 or self._eof:
+                    out = "\n".join(t for _, t in self.lines)
+                    raise AssertionError(f"emulator line not seen within {timeout} s:\n{out}")
+                self._cv.wait(min(left, 0.1))
+
+    def text(self) -> str:
+        with self._cv:
+            return "\n".join(t for _, t in self.lines)
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGKILL)
+        self.proc.wait(10)
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.kill()
+
+
+@pytest.fixture
+def emulators() -> Iterator[Callable[..., Emulator]]:
+    started: list[Emulator] = []
+
+    def make(*args: str, pty: bool = True, wait: bool = True) -> Emulator:
+        emu = Emulator(*args, pty=pty, wait=wait)
+        started.append(emu)
+        return emu
+
+    yield make
+    for emu in started:
+        emu.stop()
+
+
+@pytest.fixture(scope="module")
+def shared_emu() -> Iterator[Emulator]:
+    emu = Emulator()
+    yield emu
+    emu.stop()
+
+
+def collect(rig: SerialDspRig | SimulatedRig, duration_s: float) -> list[SampleBlock]:
+    """Blocks until ``duration_s`` of sample time has arrived (or a trip ends the run)."""
+    blocks: list[SampleBlock] = []
+    n = 0
+    deadline = time.monotonic() + duration_s + 10.0
+    while time.monotonic() < deadline:
+        b = rig.poll(0.05)
+        if b is None:
+            continue
+        blocks.append(b)
+        n += b.n
+        if b.trip is not None or n * 1e-4 >= duration_s:
+            break
+    return blocks
+
+
+def column(blocks: list[SampleBlock], name: str) -> np.ndarray:
+    return np.concatenate([b.columns[name] for b in blocks])
+
+
+# ---------------------------------------------------------------------------------------------
+# (a) driver level
+# ---------------------------------------------------------------------------------------------
+
+
+def test_driver_dac_reaches_target_and_equals_the_simulated_rig(shared_emu: Emulator) -> None:
+    rig = SerialDspRig(shared_emu.path, rig_id="dsp-test")
+    info = rig.connect()
+    try:
+        assert info.kind == "serial-dsp" and info.sample_rate_hz == 10_000
+        assert info.firmware.startswith("hfrr-dsp-emulator")
+        assert "dac" in info.controllers
+        assert rig.connect() == info  # idempotent
+        rig.configure(DAC_CONFIG)
+        assert not rig.health().driving
+        rig.start()
+        blocks = collect(rig, 2.5)
+        rig.stop()
+        health = rig.health()
+    finally:
+        rig.close()
+    assert all(b.trip is None for b in blocks)
+    t = column(blocks, "t_s")
+    assert t.size >= 24_000
+    np.testing.assert_allclose(np.diff(t), 1e-4, rtol=0, atol=1e-9)  # no gap, SI seconds
+    assert all(set(b.columns) >= {"position_m", "offset_m", "target_m"} for b in blocks)
+    amp = column(blocks, "amplitude_m")
+    late = amp[-5000:]  # the last 0.5 s
+    assert abs(late.mean() / 200e-6 - 1.0) < 0.01
+    assert np.all(np.abs(late / 200e-6 - 1.0) < 0.01)
+    assert column(blocks, "target_m")[-1] == pytest.approx(200e-6, rel=1e-6)
+    assert np.max(np.abs(column(blocks, "position_m"))) == pytest.approx(200e-6, rel=0.05)
+    assert abs(np.mean(column(blocks, "offset_m")[-5000:])) < 5e-6
+    assert not health.driving
+    c = health.counters
+    assert c["crc_errors"] == c["framing_errors"] == c["samples_lost"] == 0
+    assert c["sequence_gaps"] == 0 and c["frames_ok"] > 400
+
+    # the same test on the simulated rig, sample index by sample index
+    sim = SimulatedRig(speed=None)
+    sim.connect()
+    sim.configure(DAC_CONFIG)
+    sim.start()
+    sim_amp = column(collect(sim, 2.5), "amplitude_m")
+    sim.close()
+    n = min(sim_amp.size, amp.size)
+    diff = np.abs(amp[:n] - sim_amp[:n])
+    rel_late = abs(late.mean() / sim_amp[n - 5000 : n].mean() - 1.0)
+    print(f"serial vs simulated rig: max |da| = {diff.max() * 1e9:.3f} nm, late rel {rel_late:.2e}")
+    assert rel_late < 1e-4
+    # the set-points travel as float32: the trajectories part only where a position sits on
+    # an encoder count boundary (0.5 um), which moves the one-period estimate by nanometres
+    assert diff.max() < 0.1e-6
+
+
+def test_nack_names_the_error_and_nothing_starts(shared_emu: Emulator) -> None:
+    rig = SerialDspRig(shared_emu.path)
+    rig.connect()
+    try:
+        too_fast = DAC_CONFIG.model_copy(update={"frequency_hz": 3000.0})  # > 10 kHz / 4
+        with pytest.raises(RigError, match=r"NACK bad_value .*offset 24: frequency_hz"):
+            rig.configure(too_fast)
+        with pytest.raises(RigError, match="not configured"):
+            rig.start()
+        with pytest.raises(RigError, match="gains refused"):
+            rig.configure(DAC_CONFIG.model_copy(update={"gains": {"kp": -1.0}}))
+        assert rig.health().counters["nacks"] == 1
+        assert not rig.health().driving
+    finally:
+        rig.close()
+    assert "NACK CONFIGURE bad_value offset=24" in shared_emu.text()
+
+
+def test_dsp_travel_trip_arrives_as_block_trip(shared_emu: Emulator) -> None:
+    unstable = DriveConfig(
+        controller="pr",
+        gains={"kp": 2e5, "ki": 1e6},
+        frequency_hz=50.0,
+        amplitude_m=200e-6,
+        normal_force_n=6.0,
+        ramp_s=0.0,
+        travel_limit_m=800e-6,
+    )
+    rig = SerialDspRig(shared_emu.path)
+    rig.connect()
+    try:
+        rig.configure(unstable)
+        rig.start()
+        blocks = collect(rig, 5.0)
+        assert blocks and blocks[-1].trip == "travel"
+        assert blocks[-1].trip_values["dsp_trip_mask"] == 1.0
+        assert rig.health().counters["dsp_state"] == 3  # tripped, latched on the DSP
+        rig.stop()  # clears the DSP's latch
+        wait_for(lambda: rig.health().counters["dsp_state"] == 0, timeout=2.0)
+        # a new configure + start works after the trip
+        rig.configure(DAC_CONFIG)
+        rig.start()
+        assert sum(b.n for b in collect(rig, 0.3)) >= 2900
+        rig.stop()
+    finally:
+        rig.close()
+    assert re.search(r"^TRIP travel .*driving=False$", shared_emu.text(), re.M)
+
+
+def test_heartbeat_lost_on_the_dsp_trips_the_run(emulators: Callable[..., Emulator]) -> None:
+    emu = emulators("--ignore-heartbeats")
+    rig = SerialDspRig(emu.path)
+    rig.connect()
+    try:
+        rig.configure(DAC_CONFIG)
+        rig.start()
+        blocks = collect(rig, 3.0)
+        rig.stop()
+    finally:
+        rig.close()
+    assert blocks[-1].trip == "heartbeat_lost"
+    t_run = column(blocks, "t_s")
+    run_s = t_run[-1] - t_run[0]
+    assert 0.45 < run_s < 0.7, run_s  # the DSP's 500 ms watchdog, to within a page or two
+    _, line = emu.wait_line(lambda s: s.startswith("HEARTBEAT_LOST"))
+    assert line.endswith("driving=False")
+
+
+def test_light_corruption_is_counted_and_the_run_continues(
+    emulators: Callable[..., Emulator],
+) -> None:
+    emu = emulators("--corrupt-fraction", "1e-5", "--seed", "1")
+    rig = SerialDspRig(emu.path)
+    rig.connect()
+    try:
+        rig.configure(DAC_CONFIG)
+        rig.start()
+        blocks = collect(rig, 2.5)
+        rig.stop()
+        c = rig.health().counters
+    finally:
+        rig.close()
+    assert all(b.trip is None for b in blocks)
+    lost_pages = c["crc_errors"] + c["framing_errors"]
+    print(f"1e-5 corruption: {c['crc_errors']} CRC errors, {c['samples_lost']} samples lost")
+    assert lost_pages > 0 and c["samples_lost"] > 0 and c["resyncs"] > 0
+    assert c["bytes_discarded"] > 0 and c["sequence_gaps"] > 0
+    for b in blocks:  # each block is consecutive; gaps fall between blocks
+        np.testing.assert_allclose(np.diff(b.columns["t_s"]), 1e-4, atol=1e-9)
+    t = column(blocks, "t_s")
+    assert round((t[-1] - t[0]) * 1e4) + 1 - t.size == c["samples_lost"]
+    assert abs(column(blocks, "amplitude_m")[-2000:].mean() / 200e-6 - 1) < 0.01
+
+
+def test_reconnects_over_tcp_after_the_dsp_dies_and_never_restarts_the_run(
+    emulators: Callable[..., Emulator],
+) -> None:
+    emu = emulators("--url", "socket://127.0.0.1:0", pty=False)
+    rig = SerialDspRig(emu.url)
+    rig.connect()
+    try:
+        rig.configure(DAC_CONFIG)
+        rig.start()
+        collect(rig, 0.5)
+        t_kill = time.monotonic()
+        emu.kill()
+        trip_block = None
+        while time.monotonic() - t_kill < 2.0:
+            b = rig.poll(0.02)
+            if b is not None and b.trip is not None:
+                trip_block = b
+                break
+        delay = time.monotonic() - t_kill
+        print(f"driver: link_lost {delay * 1000:.1f} ms after SIGKILL of the emulator")
+        assert trip_block is not None and trip_block.trip == "link_lost"
+        assert trip_block.n >= 1 and delay < 0.2
+        assert not rig.health().connected
+        with pytest.raises(RigError, match="not connected"):
+            rig.configure(DAC_CONFIG)
+        rig.stop()  # never raises, even with the link down
+        # the DSP comes back on the same address: the driver reconnects, does not restart
+        emu2 = emulators("--url", emu.url, pty=False)
+        wait_for(lambda: rig.health().connected, timeout=10.0)
+        health = rig.health()
+        assert health.counters["reconnects"] == 1 and health.counters["link_losses"] == 1
+        assert not health.driving
+        time.sleep(0.3)
+        assert "START" not in emu2.text()
+        rig.configure(DAC_CONFIG)  # the operator starts a new run
+        rig.start()
+        assert sum(b.n for b in collect(rig, 0.3)) >= 2900
+        rig.stop()
+    finally:
+        rig.close()
+
+
+def test_version_mismatch_and_garbage_are_refused_at_connect(
+    emulators: Callable[..., Emulator], tmp_path: Path
+) -> None:
+    late = emulators("--garbage-at-connect", "1.0")
+    # garbage before the HELLO only: resynchronised and counted
+    rig = SerialDspRig(late.path)
+    rig.connect()
+    c = rig.health().counters
+    rig.close()
+    assert c["bytes_discarded"] > 0 and c["resyncs"] >= 1
+    v2 = emulators("--protocol-version", "2")
+    garbage = emulators("--garbage-at-connect")
+    rig = SerialDspRig(v2.path)
+    with pytest.raises(RigError, match=r"speaks protocol version 2, this host speaks version 1"):
+        rig.connect()
+    assert not rig.health().connected
+    rig = SerialDspRig(garbage.path, connect_timeout_s=1.0)
+    with pytest.raises(RigError, match=r"no HELLO from a DSP .* no valid frame"):
+        rig.connect()
+    # the server refuses to start on the mismatched DSP, saying why
+    with pytest.raises(AssertionError, match=r"protocol version 2"):
+        start_server(tmp_path / "v2", "--rig", "serial", "--port-url", v2.path)
+    for emu in (v2, garbage):
+        assert not re.search(r"^(CONFIGURE|START)", emu.text(), re.M), emu.text()
+
+
+# ---------------------------------------------------------------------------------------------
+# End to end: hfrr serve --rig serial --port-url <pty>
+# ---------------------------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def ws_connect(s: Server) -> Iterator[ClientConnection]:
+    """A websocket client as the operator, past its hello."""
+    with connect(s.ws_url, additional_headers={"Authorization": f"Bearer {s.operator}"}) as ws:
+        assert recv(ws)["type"] == "hello"
+        yield ws
+
+
+def recv(ws: ClientConnection, timeout: float = 10.0) -> dict[str, Any]:
+    msg: dict[str, Any] = json.loads(ws.recv(timeout=timeout))
+    return msg
+
+
+def until(
+    ws: ClientConnection, pred: Callable[[dict[str, Any]], bool], timeout: float = 30.0
+) -> dict[str, Any]:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        m = recv(ws, timeout=max(0.05, deadline - time.monotonic()))
+        if pred(m):
+            return m
+    raise AssertionError("message not seen")
+
+
+def is_end(m: dict[str, Any]) -> bool:
+    return m["type"] == "state" and m["state"]["state"] in TERMINAL
+
+
+def serial_server(tmp: Path, emu: Emulator) -> Server:
+    return start_server(tmp, "--rig", "serial", "--port-url", emu.path, "--rig-id", "dsp-1")
+
+
+def start_run(s: Server, spec: dict[str, Any]) -> str:
+    with s.op() as c:
+        r = c.post("/api/rig/start", json=spec)
+    assert r.status_code == 200, r.text
+    run_id: str = r.json()["run"]["run_id"]
+    return run_id
+
+
+def run_log(s: Server, run_id: str) -> tuple[dict[str, Any], str] | None:
+    """(run record, samples CSV) from the run-log API, or None if the API is not there."""
+    with s.op() as c:
+        if c.get("/api/runs").status_code == 404:
+            return None
+
+        def row() -> dict[str, Any] | None:
+            runs = c.get("/api/runs").json()["runs"]
+            done = [r for r in runs if r.get("run_id", r.get("id")) == run_id]
+            return done[0] if done and done[0].get("outcome") in TERMINAL else None
+
+        rec = wait_for(row, timeout=10.0)
+        r = c.get(f"/api/runs/{run_id}/samples.csv")
+        assert r.status_code == 200, r.text
+        return rec, r.text
+
+
+def csv_times(text: str) -> np.ndarray:
+    lines = [ln for ln in text.splitlines() if ln and not ln.startswith("#")]
+    head = lines[0].split(",")
+    j = head.index("t_s")
+    return np.array([float(ln.split(",")[j]) for ln in lines[1:]])
+
+
+def test_end_to_end_run_logged_then_dsp_killed_trips_link_lost(
+    emulators: Callable[..., Emulator], tmp_path: Path
+) -> None:
+    emu = emulators()
+    srv = serial_server(tmp_path / "srv", emu)
+    try:
+        with srv.op() as c:
+            rig = c.get("/api/rig").json()
+        assert rig["rig"]["kind"] == "serial-dsp" and rig["health"]["connected"]
+        # (b) a whole DAC run at 50 Hz / 200 um
+        with ws_connect(srv) as ws:
+            run_id = start_run(srv, {**DAC_SPEC, "duration_s": 3.0})
+            cycles: list[dict[str, Any]] = []
+            while True:
+                m = recv(ws)
+                if m["type"] == "cycle":
+                    cycles.append(m["metrics"])
+                if is_end(m):
+                    break
+        assert m["state"]["state"] == "completed", m
+        assert m["run"]["elapsed_s"] == pytest.approx(3.0, abs=2e-4)
+        late = [c for c in cycles if c["t_s"] >= 1.5]
+        assert len(late) > 60
+        assert all(abs(c["amplitude_um"] / 200.0 - 1.0) < 0.01 for c in late)
+        with srv.op() as c:
+            health = c.get("/api/rig").json()["health"]
+        assert health["counters"]["crc_errors"] == 0 and health["counters"]["frames_ok"] > 500
+        assert not health["driving"]
+        logged = run_log(srv, run_id)
+        if logged is None:
+            print("run-log API not present (GET /api/runs is 404): log check skipped")
+        else:
+            times = csv_times(logged[1])
+            assert times.size == pytest.approx(30_000, abs=2)
+
+        # (d) the DSP dies mid-run: link_lost within 200 ms, data up to the loss kept
+        with ws_connect(srv) as ws:
+            run_id = start_run(srv, {**DAC_SPEC, "duration_s": 30.0})
+            start_at, _ = emu.wait_line(lambda s: s.startswith("START "), nth=2)
+            until(ws, lambda m: m["type"] == "cycle" and m["metrics"]["t_s"] >= 1.0)
+            t_kill = time.monotonic()
+            emu.kill()
+            trip = until(ws, lambda m: m["type"] == "trip", timeout=5.0)
+            t_trip = time.monotonic()
+            end = until(ws, is_end, timeout=5.0)
+        delay = t_trip - t_kill
+        elapsed = end["run"]["elapsed_s"]
+        ran_for = t_kill - start_at
+        print(
+            f"e2e: trip {trip['reason']} {delay * 1000:.1f} ms after SIGKILL "
+            f"(driver: {trip['values']}); last sample at run t={elapsed:.4f} s, "
+            f"DSP ran {ran_for:.4f} s"
+        )
+        assert trip["reason"] == "link_lost" and end["state"]["state"] == "tripped"
+        assert delay < 1.0  # measured ~20-40 ms; generous bound on a loaded machine
+        assert trip["values"]["no_data_for_s"] < 0.2  # the driver's own measure of the loss
+        assert abs(ran_for - elapsed) < 0.15  # the samples up to the loss were kept
+        logged = run_log(srv, run_id)
+        if logged is not None:
+            rec, text = logged
+            assert rec["outcome"] == "tripped"
+            times = csv_times(text)
+            assert times.size > 9000
+            np.testing.assert_allclose(np.diff(times), 1e-4, atol=2e-6)
+        with srv.op() as c:
+            snap = c.get("/api/rig").json()
+        assert snap["health"]["counters"]["link_losses"] == 1
+        assert not snap["health"]["connected"]
+        assert httpx.get(f"{srv.base}/healthz").json()["worker_alive"]
+    finally:
+        srv.stop()
+
+
+def test_end_to_end_one_percent_corruption_trips_by_policy(
+    emulators: Callable[..., Emulator], tmp_path: Path
+) -> None:
+    """1 % of the DSP's bytes corrupted: a 1030-byte page survives with p = 0.99^1030 = 3e-5,
+    so no samples arrive. Policy: the run trips (``link_lost``: no samples for the spec's
+    ``link_timeout_s``; the driver's own backstop stops the DSP after 2 s without a page);
+    the server does not crash and counts what it discarded."""
+    emu = emulators("--corrupt-fraction", "0.01", "--seed", "3")
+    srv = serial_server(tmp_path / "srv", emu)  # the handshake survives: HELLO is retried
+    try:
+        trip: dict[str, Any] | None = None
+        with ws_connect(srv) as ws:
+            start_run(srv, {**DAC_SPEC, "duration_s": 20.0})
+            t_start = time.monotonic()
+            with contextlib.suppress(AssertionError, TimeoutError):
+                trip = until(ws, lambda m: m["type"] == "trip", timeout=6.0)
+                end = until(ws, is_end, timeout=5.0)
+                assert end["state"]["state"] == "tripped"
+        # whatever the server did, the coil is off: the driver stopped the DSP
+        at, _ = emu.wait_line(lambda s: s.startswith("STOP "), timeout=5.0)
+        print(f"1 % corruption: DSP stopped {at - t_start:.2f} s after the start")
+        with srv.op() as c:
+            snap = c.get("/api/rig").json()
+        counters = snap["health"]["counters"]
+        print(f"1 % corruption: trip {trip and trip['reason']}; counters {counters}")
+        assert counters["crc_errors"] + counters["framing_errors"] > 50
+        assert counters["bytes_discarded"] > 10_000 and counters["samples_lost"] == 0
+        assert snap["health"]["worker_alive"] and srv.proc.poll() is None
+        assert emu.proc.poll() is None and not snap["health"]["driving"]
+        assert trip is not None and trip["reason"] in ("link_lost", "link_errors"), trip
+        with srv.op() as c:
+            assert c.post("/api/rig/acknowledge").json()["state"]["state"] == "idle"
+    finally:
+        srv.stop()
+
+
+def test_host_killed_mid_run_the_dsp_stops_driving(
+    emulators: Callable[..., Emulator], tmp_path: Path
+) -> None:
+    emu = emulators()
+    srv = serial_server(tmp_path / "srv", emu)
+    try:
+        with ws_connect(srv) as ws:
+            start_run(srv, {**DAC_SPEC, "duration_s": 30.0})
+            until(ws, lambda m: m["type"] == "cycle" and m["metrics"]["t_s"] >= 0.5)
+        t_kill = time.monotonic()
+        os.kill(srv.proc.pid, signal.SIGKILL)
+        srv.proc.wait(10)
+        at, line = emu.wait_line(lambda s: s.startswith("HEARTBEAT_LOST"), timeout=5.0)
+    finally:
+        srv.stop()
+    silent_ms = float(re.search(r"silent_ms=([\d.]+)", line).group(1))  # type: ignore[union-attr]
+    print(f"host killed: DSP stopped {(at - t_kill) * 1000:.0f} ms later: {line}")
+    assert line.endswith("driving=False")
+    assert 500 < silent_ms < 600  # the watchdog's 500 ms plus the emulator's loop latency
+    assert at - t_kill < 1.5
+    assert emu.proc.poll() is None  # the DSP is still up, waiting for a host
