@@ -145,7 +145,16 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     logging.basicConfig(
         level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s"
     )
-    app = create_app(settings)
+    from server.app import make_rig
+    from server.devices.rig import RigError
+
+    try:
+        rig = make_rig(settings)
+        rig.connect()
+    except (RigError, ValueError, OSError) as exc:
+        print(f"hfrr serve: cannot use the {settings.rig} rig: {exc}", file=sys.stderr)
+        return 2
+    app = create_app(settings, rig=rig)
     try:
         sock = listening_socket(settings.host, settings.port)
     except OSError as exc:

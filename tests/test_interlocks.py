@@ -225,3 +225,26 @@ def test_cutoff_trips_when_simulated_friction_rises() -> None:
         assert 2.0 < svc.run.values["t_s"] < 5.0
     finally:
         svc.shutdown()
+
+
+def test_cycle_analyzer_skips_cycles_with_missing_samples() -> None:
+    f = 50.0
+    an = CycleAnalyzer(f, T, t0_s=0.0)
+    t = np.arange(0, 0.2, T)
+    keep = np.ones(t.size, bool)
+    keep[450:500] = False  # a lost page of 50 samples inside cycle 2
+    x = 100e-6 * np.sin(2 * np.pi * f * t)
+    cols = {
+        "t_s": t,
+        "position_m": x,
+        "voltage_v": np.ones(t.size),
+        "friction_n": np.zeros(t.size),
+        "normal_force_n": np.full(t.size, 6.0),
+        "amplitude_m": x,
+        "offset_m": x,
+        "target_m": np.full(t.size, 100e-6),
+    }
+    rows = an.feed(SampleBlock(0, {k: v[keep] for k, v in cols.items()}))
+    assert [r.index for r in rows] == [0, 1, 3, 4, 5, 6, 7, 8]
+    assert an.skipped == 1
+    assert all(r.amplitude_um == pytest.approx(100, rel=1e-3) for r in rows)

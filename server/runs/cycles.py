@@ -1,6 +1,8 @@
 """Per-cycle metrics from the sample stream: amplitude, offset, THD, friction, load, voltage.
 
-Cycle j of a run spans [t0 + j/f, t0 + (j+1)/f). Each complete cycle is fitted by least squares
+Cycle j of a run spans [t0 + j/f, t0 + (j+1)/f). A cycle with missing samples (a lost page on
+a serial link) is skipped and counted, never fitted on a wrong time base. Each complete cycle
+is fitted by least squares
 with a DC term and harmonics 1-4 in local time (the pseudo-inverse depends only on the number
 of samples in the cycle, so it is cached: a fit is one small matrix-vector product).
 THD = sqrt(A2^2 + A3^2 + A4^2) / A1, as in the paper (section IV-D).
@@ -48,6 +50,13 @@ class CycleAnalyzer:
         self.index = 0
         self._buf: dict[str, np.ndarray] = {}
         self._pinv: dict[int, np.ndarray] = {}
+        self._min_samples = max(1, math.floor(self.cycle_s / period_s) - 1)
+        #: cycles not reported because samples were missing (a lost page on a serial link)
+        self.skipped = 0
+
+    def _contiguous(self, a: int, b: int) -> bool:
+        t = self._buf["t_s"][a:b]
+        return bool(t.size < 2 or np.max(np.diff(t)) < 1.5 * self.period_s)
 
     def _basis_pinv(self, n: int) -> np.ndarray:
         pinv = self._pinv.get(n)
@@ -77,8 +86,13 @@ class CycleAnalyzer:
             j_end = int(np.searchsorted(t, end - 0.5 * self.period_s))
             if j_end >= t.size:
                 break
-            if j_end - keep_from >= 2 * N_HARMONICS + 1:
+            n = j_end - keep_from
+            if n >= 2 * N_HARMONICS + 1 and n >= self._min_samples and self._contiguous(
+                keep_from, j_end
+            ):
                 out.append(self._metrics(keep_from, j_end, end))
+            else:
+                self.skipped += 1
             self.index += 1
             keep_from = j_end
         self._buf = {c: v[keep_from:] for c, v in self._buf.items()}
