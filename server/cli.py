@@ -258,6 +258,42 @@ def _cmd_queue(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_batch(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("batch", help="run a plan of tests on the simulated rig, no server")
+    p.add_argument("plan", type=Path, help="JSON list of queue requests (spec or recipe)")
+    p.add_argument("--speed", type=_speed, default=None, help="x real time or 'max' (default)")
+    p.add_argument("--out", type=Path, default=Path("out/batch"), help="CSV output directory")
+    p.add_argument("--data-dir", type=Path, default=None, help="run database directory")
+    p.add_argument("--json", action="store_true", help="print the results as JSON")
+
+
+def _cmd_batch(args: argparse.Namespace) -> int:
+    from dataclasses import asdict
+
+    from server.config import Settings
+    from server.scheduling.batch import load_plan, run_batch
+
+    try:
+        specs = load_plan(args.plan)
+        settings = Settings(**({"data_dir": args.data_dir} if args.data_dir else {}))
+    except (OSError, ValueError, ValidationError) as exc:
+        print(f"hfrr batch: {args.plan}: {exc}", file=sys.stderr)
+        return 2
+    if not specs:
+        print("hfrr batch: the plan has no tests", file=sys.stderr)
+        return 2
+    results = run_batch(specs, settings=settings, out_dir=args.out, speed=args.speed)
+    if args.json:
+        print(json.dumps([asdict(r) for r in results]))
+    else:
+        for r in results:
+            print(
+                f"{r.run_id}  {r.outcome:<10} {r.reason or '':<18} sim {r.simulated_s:8.1f} s "
+                f"wall {r.wall_s:7.1f} s  conformance {r.conformance or '-'}"
+            )
+    return 0 if all(r.outcome == "completed" for r in results) else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="hfrr", description="HFRR Dashboard")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -269,6 +305,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_serve(sub)
     _add_queue(sub)
+    _add_batch(sub)
     e = sub.add_parser("dsp-emulator", help="emulate the rig's DSP behind the serial protocol")
     try:
         from server.devices.dsp_emulator import configure_parser
@@ -287,6 +324,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "serve": _cmd_serve,
         "dsp-emulator": _cmd_dsp_emulator,
         "queue": _cmd_queue,
+        "batch": _cmd_batch,
     }
     return handlers[args.command](args)
 

@@ -4,7 +4,8 @@ Series judged: amplitude (µm) and normal force (N) per cycle, as measured. The 
 drive's set-point: the controller's reference fixes the oscillation frequency, and the rig
 has no independent frequency measurement, which the report says. The fluid temperature is
 not measured by this rig: the report marks it ``not_measured`` (status ``incomplete``)
-rather than pretending.
+rather than pretending. The recipe's settle time is counted from the end of the soft-start
+ramp (``spec.ramp_s``).
 """
 
 from __future__ import annotations
@@ -36,7 +37,8 @@ def run_conformance(
         "normal_force_n": np.array([c.normal_force_n for c in cycles], dtype=float),
         "frequency_hz": np.full(t.size, spec.frequency_hz),
     }
-    report = conformance(cond, t, values, recipe.settle_s)
+    # the recipe's settle time counts from the end of the soft start ramp
+    report = conformance(cond, t, values, spec.ramp_s + recipe.settle_s)
     report.notes.append(
         "frequency_hz is the drive set-point (the reference fixes the oscillation frequency; "
         "the rig has no independent frequency measurement)"
