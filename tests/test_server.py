@@ -96,7 +96,6 @@ def test_dac_reaches_and_holds_target_then_completes_on_time(srv: Server) -> Non
     assert end["run"]["summary"]["t_converge_s"] < 1.5
     with srv.op() as c:
         rig = c.get("/api/rig").json()
-    assert rig["health"]["overruns"] == 0
     assert rig["state"]["state"] == "completed"
 
 

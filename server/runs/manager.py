@@ -34,6 +34,9 @@ from server.spec import TestSpec
 
 log = logging.getLogger("hfrr.worker")
 
+#: Cycles a run keeps in memory for its summary (the run log stores all of them).
+MAX_CYCLES_KEPT = 20000
+
 PAGE_COLUMNS = ("t_s", "position_um", "voltage_v", "friction_n", "amplitude_um", "target_um")
 
 
@@ -106,7 +109,26 @@ class RunRecord:
     by: str | None = None
     elapsed_s: float = 0.0
     samples: int = 0
+    #: the most recent cycles (at most MAX_CYCLES_KEPT); totals below cover the whole run
     cycles: list[CycleMetrics] = field(default_factory=list)
+    n_cycles: int = 0
+    peak_voltage_v: float = 0.0
+    t_converge_s: float | None = None
+
+    def add_cycles(self, rows: list[CycleMetrics], tol: float = 0.01) -> None:
+        """Keep the recent cycles and the whole-run statistics: count, peak voltage, and the
+        start of the final stretch within +-tol of the target (the convergence time)."""
+        for r in rows:
+            self.n_cycles += 1
+            self.peak_voltage_v = max(self.peak_voltage_v, r.peak_voltage_v)
+            ok = r.target_um > 0 and abs(r.amplitude_um / r.target_um - 1.0) <= tol
+            if not ok:
+                self.t_converge_s = None
+            elif self.t_converge_s is None:
+                self.t_converge_s = r.t_s
+        self.cycles.extend(rows)
+        if len(self.cycles) > MAX_CYCLES_KEPT:
+            del self.cycles[: len(self.cycles) - MAX_CYCLES_KEPT]
 
     def info(self) -> RunInfo:
         return RunInfo(
@@ -408,9 +430,7 @@ class RigService:
             self.recorder.samples(run, block)
             rows = self._cycles.feed(block)
             if rows:
-                run.cycles.extend(rows)
-                if len(run.cycles) > 20000:
-                    del run.cycles[: len(run.cycles) - 20000]
+                run.add_cycles(rows)
                 self.recorder.cycles(run, rows)
                 with self._lock:
                     self.latest = rows[-1].as_dict()
@@ -552,10 +572,10 @@ def _state_info(tr: Transition) -> StateInfo:
 
 
 def summarise(run: RunRecord, last_s: float = 0.5) -> dict[str, Any]:
-    """Run summary from its cycles: steady figures over the last ``last_s`` s, convergence."""
+    """Run summary: steady figures over the last ``last_s`` s, whole-run statistics."""
     rows = run.cycles
     out: dict[str, Any] = {
-        "cycles": len(rows),
+        "cycles": run.n_cycles,
         "samples": run.samples,
         "elapsed_s": round(run.elapsed_s, 6),
     }
@@ -571,14 +591,7 @@ def summarise(run: RunRecord, last_s: float = 0.5) -> dict[str, Any]:
         offset_um=float(np.mean([r.offset_um for r in tail])),
         thd=float(np.mean([r.thd for r in tail])),
         friction_coefficient=float(np.mean([r.friction_coefficient for r in tail])),
-        peak_voltage_v=float(max(r.peak_voltage_v for r in rows)),
+        peak_voltage_v=run.peak_voltage_v,
+        t_converge_s=run.t_converge_s,
     )
-    t_conv = None
-    for r in rows:
-        ok = r.target_um > 0 and abs(r.amplitude_um / r.target_um - 1.0) <= 0.01
-        if ok and t_conv is None:
-            t_conv = r.t_s
-        elif not ok:
-            t_conv = None
-    out["t_converge_s"] = t_conv
     return out

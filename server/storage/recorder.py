@@ -685,8 +685,8 @@ def recover_interrupted(db: RunDatabase, data_dir: Path) -> list[str]:
                 started_at=row.started_at,
                 samples=samples,
                 elapsed_s=elapsed,
-                cycles=cycles,
             )
+            rec.add_cycles(cycles)
             summary = summarise(rec)
         except Exception:
             log.exception("summary of interrupted run %s", row.id)
