@@ -150,11 +150,34 @@ def current_version(conn: Connection) -> int:
     return int(v or 0)
 
 
+#: Key of the PostgreSQL advisory lock that serialises migrations of several rig servers.
+MIGRATION_LOCK_KEY = 0x48465252  # "HFRR"
+
+
 def migrate(engine: Engine, migrations: Sequence[Migration] = MIGRATIONS) -> list[int]:
-    """Bring the database to the last of ``migrations``; returns the versions applied."""
+    """Bring the database to the last of ``migrations``; returns the versions applied.
+
+    Several servers may start at once against one PostgreSQL: a session advisory lock makes
+    them migrate one after another (the others then find nothing to do). On SQLite the
+    engine's immediate transactions serialise the version check and the migration.
+    """
     versions = [m.version for m in migrations]
     if versions != list(range(1, len(versions) + 1)):
         raise SchemaError(f"migrations must be numbered 1..n in order, got {versions}")
+    with engine.connect() as lock_conn:
+        locked = engine.dialect.name == "postgresql"
+        if locked:
+            lock_conn.exec_driver_sql(f"SELECT pg_advisory_lock({MIGRATION_LOCK_KEY})")
+            lock_conn.commit()
+        try:
+            return _migrate_locked(engine, migrations)
+        finally:
+            if locked:
+                lock_conn.exec_driver_sql(f"SELECT pg_advisory_unlock({MIGRATION_LOCK_KEY})")
+                lock_conn.commit()
+
+
+def _migrate_locked(engine: Engine, migrations: Sequence[Migration]) -> list[int]:
     with engine.begin() as conn:
         schema.schema_version.create(conn, checkfirst=True)
         have = current_version(conn)
