@@ -9,6 +9,7 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     HFRR_HOST=0.0.0.0 \
     HFRR_PORT=8000 \
     HFRR_DATA_DIR=/data \
+    HFRR_WEB_DIR=/app/web \
     NUMBA_CACHE_DIR=/tmp/numba-cache
 
 WORKDIR /app

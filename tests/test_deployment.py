@@ -72,6 +72,8 @@ def test_image_entry_command_and_healthcheck_run_from_a_plain_install(tmp_path: 
     cmd = [a if a != "8000" else str(port) for a in cmd]
     cmd = [a if a != "/data" else str(tmp_path) for a in cmd]
     env["HFRR_DATA_DIR"] = str(tmp_path)
+    assert env["HFRR_WEB_DIR"] == "/app/web" and ("COPY", "web ./web") in ins
+    env["HFRR_WEB_DIR"] = str(ROOT / "web")  # what COPY puts at /app/web
     env["NUMBA_CACHE_DIR"] = os.environ.get("NUMBA_CACHE_DIR", env["NUMBA_CACHE_DIR"])
     assert cmd[0] == "hfrr"
     cmd[0] = str(Path(sys.executable).parent / "hfrr")
@@ -91,6 +93,8 @@ def test_image_entry_command_and_healthcheck_run_from_a_plain_install(tmp_path: 
         probe = [sys.executable if health[0] == "python" else health[0], *health[1:]]
         probe = [a.replace("8000", str(port)) for a in probe]
         assert subprocess.run(probe, timeout=30).returncode == 0
+        page = httpx.get(f"http://127.0.0.1:{port}/", timeout=5)
+        assert page.status_code == 200 and "HFRR Dashboard" in page.text
         assert (tmp_path / "tokens.json").exists()
         assert "login?token=" in (tmp_path / "log").read_text()
     finally:

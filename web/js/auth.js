@@ -1,0 +1,69 @@
+// Who is looking: GET /api/whoami gives the role (none, viewer, operator); the login box
+// posts the token to /api/login (the server answers with an HttpOnly cookie, so the token is
+// never kept by the page); the printed URL /login?token=... does the same and lands here.
+
+import { api } from "./api.js";
+
+const $ = (id) => document.getElementById(id);
+
+export class Auth {
+  constructor(onRole) {
+    this.onRole = onRole;
+    this.role = "none";
+    this.enabled = true;
+    this.form = $("login-form");
+    this.token = $("login-token");
+    this.error = $("login-error");
+    this.logoutButton = $("logout-button");
+    this.form.addEventListener("submit", (ev) => {
+      ev.preventDefault();
+      this.login(this.token.value.trim());
+    });
+    this.logoutButton.addEventListener("click", () => this.logout());
+  }
+
+  async refresh() {
+    const res = await api.whoami();
+    if (res.ok && res.data) {
+      this.enabled = res.data.auth !== false;
+      this.set(res.data.role || "none");
+    } else {
+      this.error.textContent = res.message;
+      this.set("none");
+    }
+    return this.role;
+  }
+
+  async login(token) {
+    this.error.textContent = "";
+    if (!token) {
+      this.error.textContent = "enter the token";
+      return;
+    }
+    const res = await api.login(token);
+    this.token.value = "";
+    if (!res.ok) {
+      this.error.textContent = res.status === 401 ? "unknown token" : res.message;
+      return;
+    }
+    await this.refresh();
+  }
+
+  async logout() {
+    await api.logout();
+    await this.refresh();
+  }
+
+  set(role) {
+    const changed = role !== this.role;
+    this.role = role;
+    document.body.dataset.role = role;
+    const badge = $("role-badge");
+    badge.dataset.role = role;
+    badge.textContent = !this.enabled ? "no access control" : role === "none" ? "not logged in" : role;
+    this.form.hidden = role === "operator" || !this.enabled;
+    this.logoutButton.hidden = role === "none" || !this.enabled;
+    $("viewer-note").hidden = role !== "viewer";
+    if (changed && this.onRole) this.onRole(role);
+  }
+}

@@ -1,0 +1,319 @@
+// The test form, generated from the TestSpec JSON schema (GET /api/spec/schema).
+//
+// Numbers get their unit from the field name, their bounds from minimum / maximum /
+// exclusiveMinimum / exclusiveMaximum, and an inline message as soon as a value is out of
+// bounds. collect() returns the spec only when every field is valid; otherwise it marks the
+// fields and returns null, so nothing is sent. The server checks everything again (422 errors
+// name the field and are shown on it by showServerErrors()).
+
+import { el, labelOf, num, unitOf } from "./format.js";
+
+/** Rules across fields that the schema cannot express (the server's model validator). */
+const CROSS_RULES = [
+  (v) =>
+    v.controller === "off" ? { path: "controller", message: "controller 'off' cannot run a test" } : null,
+  (v) => {
+    const travel = v.limits && v.limits.travel_limit_um;
+    if (typeof travel === "number" && typeof v.amplitude_um === "number" && travel <= 1.05 * v.amplitude_um) {
+      return {
+        path: "limits.travel_limit_um",
+        message: `travel limit must exceed 1.05 × amplitude (${num(1.05 * v.amplitude_um)} µm)`,
+      };
+    }
+    return null;
+  },
+  (v) =>
+    v.controller === "open-loop" && (v.voltage_amplitude_v === null || v.voltage_amplitude_v === undefined)
+      ? { path: "voltage_amplitude_v", message: "the open-loop controller needs a drive amplitude" }
+      : null,
+];
+
+const GAIN_NAME = /^[A-Za-z_][A-Za-z0-9_]*$/;
+
+function resolve(root, node) {
+  if (node && node.$ref) {
+    const name = node.$ref.split("/").pop();
+    const target = (root.$defs || root.definitions || {})[name] || {};
+    const rest = { ...node };
+    delete rest.$ref;
+    return { ...target, ...rest };
+  }
+  return node || {};
+}
+
+/** Describe one schema property as a field: kind, bounds, unit, default. */
+function describe(root, name, prop, path) {
+  let p = resolve(root, prop);
+  let nullable = false;
+  if (Array.isArray(p.anyOf)) {
+    const options = p.anyOf.map((o) => resolve(root, o));
+    const nonNull = options.filter((o) => o.type !== "null");
+    nullable = nonNull.length < options.length;
+    if (nonNull.length === 1) p = { ...nonNull[0], ...p, anyOf: undefined };
+  }
+  // a $ref'd enum's own description (of the type, not of this field) is no help as a hint
+  const description = (prop && prop.$ref && p.type !== "object" ? prop.description : p.description) || "";
+  const field = {
+    name,
+    path,
+    label: labelOf(name),
+    unit: unitOf(name, description),
+    description,
+    default: p.default,
+    nullable,
+  };
+  if (p.type === "object" && p.properties) {
+    return { ...field, kind: "object", title: p.title || field.label, description: p.description || "", props: p.properties };
+  }
+  if (p.type === "object" && p.additionalProperties && p.additionalProperties.type === "number") {
+    return { ...field, kind: "numbermap", default: p.default || {} };
+  }
+  if (Array.isArray(p.enum)) return { ...field, kind: "enum", options: p.enum };
+  if (p.type === "number" || p.type === "integer") {
+    return {
+      ...field,
+      kind: p.type,
+      min: p.minimum,
+      max: p.maximum,
+      xmin: p.exclusiveMinimum,
+      xmax: p.exclusiveMaximum,
+    };
+  }
+  if (p.type === "string") {
+    return { ...field, kind: (p.maxLength || 0) > 1000 ? "text" : "string", maxLength: p.maxLength };
+  }
+  return { ...field, kind: "unsupported" };
+}
+
+function boundsText(f) {
+  const u = f.unit ? ` ${f.unit}` : "";
+  const lo = f.min !== undefined ? `≥ ${num(f.min)}` : f.xmin !== undefined ? `> ${num(f.xmin)}` : "";
+  const hi = f.max !== undefined ? `≤ ${num(f.max)}` : f.xmax !== undefined ? `< ${num(f.xmax)}` : "";
+  return [lo, hi].filter(Boolean).join(", ") + (lo || hi ? u : "");
+}
+
+export class SpecForm {
+  constructor(container, onChange) {
+    this.container = container;
+    this.onChange = onChange || (() => {});
+    this.fields = new Map(); // path -> {f, input, error}
+    this.formError = document.getElementById("form-error");
+  }
+
+  build(schema) {
+    this.fields.clear();
+    this.container.replaceChildren();
+    const props = schema.properties || {};
+    const main = el("div", { class: "field-grid" });
+    const labels = el("div", { class: "field-grid" });
+    const groups = [];
+    for (const [name, prop] of Object.entries(props)) {
+      const f = describe(schema, name, prop, name);
+      if (f.kind === "object") groups.push(this.group(schema, f, 0));
+      else if (f.kind === "string" || f.kind === "text") labels.append(this.row(f));
+      else if (f.kind !== "unsupported") main.append(this.row(f));
+    }
+    this.container.append(
+      el("div", { class: "group" }, main),
+      el("details", { class: "group", open: true }, el("summary", { text: "Labels" }), labels),
+      ...groups,
+    );
+  }
+
+  group(schema, f, depth) {
+    const grid = el("div", { class: "field-grid" });
+    const nested = [];
+    for (const [name, prop] of Object.entries(f.props)) {
+      const sub = describe(schema, name, prop, `${f.path}.${name}`);
+      if (sub.kind === "object") nested.push(this.group(schema, sub, depth + 1));
+      else if (sub.kind !== "unsupported") grid.append(this.row(sub));
+    }
+    const title = `${labelOf(f.name)}${f.description ? ` — ${f.description.split("\n")[0]}` : ""}`;
+    return el("details", { class: `group depth-${depth}` }, el("summary", { text: title }), grid, ...nested);
+  }
+
+  row(f) {
+    const id = `f-${f.path.replace(/\./g, "-")}`;
+    let input;
+    if (f.kind === "enum") {
+      input = el("select", { id, name: f.path });
+      for (const o of f.options) input.append(el("option", { value: o, text: o }));
+      if (f.default !== undefined) input.value = f.default;
+    } else if (f.kind === "number" || f.kind === "integer") {
+      input = el("input", {
+        id,
+        name: f.path,
+        type: "number",
+        step: f.kind === "integer" ? "1" : "any",
+        min: f.min,
+        max: f.max,
+        inputmode: "decimal",
+        placeholder: f.nullable ? "none" : "",
+      });
+      if (f.default !== undefined && f.default !== null) input.value = String(f.default);
+    } else if (f.kind === "numbermap") {
+      input = el("input", { id, name: f.path, type: "text", placeholder: "e.g. kp=2e5, ki=1e6 (controller default when empty)" });
+      input.value = Object.entries(f.default || {}).map(([k, v]) => `${k}=${v}`).join(", ");
+    } else if (f.kind === "text") {
+      input = el("textarea", { id, name: f.path, rows: "2", maxlength: f.maxLength });
+      input.value = f.default || "";
+    } else {
+      input = el("input", { id, name: f.path, type: "text", maxlength: f.maxLength });
+      input.value = f.default || "";
+    }
+    input.dataset.path = f.path;
+    const error = el("span", { class: "field-error", id: `${id}-error`, role: "alert" });
+    input.setAttribute("aria-describedby", error.id);
+    const hint = [boundsText(f), f.description].filter(Boolean).join(" · ");
+    const row = el(
+      "div",
+      { class: `field kind-${f.kind}`, dataset: { path: f.path } },
+      el("label", { for: id, title: f.description || undefined }, f.label, f.unit ? el("span", { class: "unit", text: ` (${f.unit})` }) : null),
+      input,
+      hint ? el("small", { class: "hint", text: hint }) : null,
+      error,
+    );
+    const entry = { f, input, error, row };
+    this.fields.set(f.path, entry);
+    const live = () => {
+      this.check(entry);
+      this.formError.textContent = "";
+      this.onChange(f.path);
+    };
+    input.addEventListener("input", live);
+    input.addEventListener("change", live);
+    return row;
+  }
+
+  /** Parse and check one field: {ok, value, message}; shows or clears its message. */
+  check(entry) {
+    const res = this.parse(entry);
+    this.mark(entry, res.ok ? "" : res.message);
+    return res;
+  }
+
+  mark(entry, message) {
+    entry.error.textContent = message;
+    entry.input.setAttribute("aria-invalid", message ? "true" : "false");
+    entry.row.classList.toggle("invalid", Boolean(message));
+  }
+
+  parse({ f, input }) {
+    const raw = input.value.trim();
+    if (f.kind === "number" || f.kind === "integer") {
+      if (input.validity && input.validity.badInput) return { ok: false, message: `${f.label}: not a number` };
+      if (raw === "") {
+        return f.nullable ? { ok: true, value: null } : { ok: false, message: `${f.label}: a value is needed` };
+      }
+      const v = Number(raw);
+      const u = f.unit ? ` ${f.unit}` : "";
+      if (!Number.isFinite(v)) return { ok: false, message: `${f.label}: not a number` };
+      if (f.kind === "integer" && !Number.isInteger(v)) return { ok: false, message: `${f.label} must be a whole number` };
+      if (f.min !== undefined && v < f.min) return { ok: false, message: `${f.label} must be ≥ ${num(f.min)}${u}` };
+      if (f.xmin !== undefined && v <= f.xmin) return { ok: false, message: `${f.label} must be > ${num(f.xmin)}${u}` };
+      if (f.max !== undefined && v > f.max) return { ok: false, message: `${f.label} must be ≤ ${num(f.max)}${u}` };
+      if (f.xmax !== undefined && v >= f.xmax) return { ok: false, message: `${f.label} must be < ${num(f.xmax)}${u}` };
+      return { ok: true, value: v };
+    }
+    if (f.kind === "numbermap") {
+      const out = {};
+      for (const part of raw.split(/[,;\s]+/).filter(Boolean)) {
+        const m = /^([^=:]+)[=:](.+)$/.exec(part);
+        if (!m || !GAIN_NAME.test(m[1].trim())) return { ok: false, message: `${f.label}: write name=value, e.g. kp=2e5` };
+        const v = Number(m[2].trim());
+        if (!Number.isFinite(v)) return { ok: false, message: `${f.label}: ${m[1].trim()} is not a number` };
+        out[m[1].trim()] = v;
+      }
+      return { ok: true, value: out };
+    }
+    if (f.kind === "enum") {
+      return f.options.includes(input.value) ? { ok: true, value: input.value } : { ok: false, message: `${f.label}: choose one` };
+    }
+    if (f.maxLength !== undefined && input.value.length > f.maxLength) {
+      return { ok: false, message: `${f.label}: at most ${f.maxLength} characters` };
+    }
+    if (f.nullable && raw === "") return { ok: true, value: null };
+    return { ok: true, value: input.value };
+  }
+
+  /** The spec as an object, or null (messages shown, first bad field focused) if invalid. */
+  collect() {
+    const spec = {};
+    const bad = [];
+    for (const entry of this.fields.values()) {
+      const res = this.check(entry);
+      if (!res.ok) {
+        bad.push(entry);
+        continue;
+      }
+      setPath(spec, entry.f.path, res.value);
+    }
+    if (!bad.length) {
+      for (const rule of CROSS_RULES) {
+        const hit = rule(spec);
+        if (hit && this.fields.has(hit.path)) {
+          const entry = this.fields.get(hit.path);
+          this.mark(entry, hit.message);
+          bad.push(entry);
+        }
+      }
+    }
+    if (bad.length) {
+      this.reveal(bad[0]);
+      this.formError.textContent = `${bad.length} field${bad.length > 1 ? "s" : ""} to fix; nothing was sent.`;
+      return null;
+    }
+    this.formError.textContent = "";
+    return spec;
+  }
+
+  reveal(entry) {
+    for (let node = entry.row.parentElement; node; node = node.parentElement) {
+      if (node.tagName === "DETAILS") node.open = true;
+    }
+    entry.input.focus();
+  }
+
+  /** Show a 422 from the server on the fields it names. */
+  showServerErrors(detail, fallback) {
+    const items = Array.isArray(detail) ? detail : [];
+    const loose = [];
+    for (const d of items) {
+      const loc = (d.loc || []).filter((p) => p !== "body").join(".");
+      const msg = String(d.msg || "").replace(/^Value error, /, "");
+      const named = this.fields.get(loc) || [...this.fields.values()].find((e) => msg.startsWith(e.f.path));
+      if (named) {
+        this.mark(named, msg);
+        this.reveal(named);
+      } else {
+        loose.push(loc ? `${loc}: ${msg}` : msg);
+      }
+    }
+    this.formError.textContent = loose.length ? `refused: ${loose.join("; ")}` : items.length ? "refused by the server (see the fields)" : fallback || "";
+  }
+
+  setValue(path, value) {
+    const entry = this.fields.get(path);
+    if (!entry) return;
+    if (entry.f.kind === "numbermap") {
+      entry.input.value = Object.entries(value || {}).map(([k, v]) => `${k}=${v}`).join(", ");
+    } else {
+      entry.input.value = value === null || value === undefined ? "" : String(value);
+    }
+    this.check(entry);
+  }
+
+  setDisabled(disabled) {
+    this.container.disabled = disabled;
+  }
+}
+
+function setPath(obj, path, value) {
+  const parts = path.split(".");
+  let node = obj;
+  for (const p of parts.slice(0, -1)) {
+    if (typeof node[p] !== "object" || node[p] === null) node[p] = {};
+    node = node[p];
+  }
+  node[parts[parts.length - 1]] = value;
+}

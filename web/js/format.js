@@ -1,0 +1,103 @@
+// Units from field names (the project's convention: the unit is the name's suffix), labels and
+// number / time formatting shared by the panels.
+
+const SUFFIX_UNITS = [
+  ["_hz", "Hz"],
+  ["_um", "µm"],
+  ["_mm", "mm"],
+  ["_n", "N"],
+  ["_s", "s"],
+  ["_v", "V"],
+  ["_pct", "%"],
+  ["_c", "°C"],
+  ["_ml", "mL"],
+  ["_kpa", "kPa"],
+];
+
+/** Unit of a field: from its name's suffix, else from a description ending in ", unit". */
+export function unitOf(name, description) {
+  for (const [suffix, unit] of SUFFIX_UNITS) {
+    if (name.endsWith(suffix)) return unit;
+  }
+  if (description) {
+    const m = /,\s*([^\s,]{1,6})\s*$/.exec(description);
+    if (m && m[1] !== "-") return m[1]; // "-" marks a dimensionless number
+  }
+  return "";
+}
+
+/** "travel_limit_um" -> "Travel limit". */
+export function labelOf(name) {
+  let base = name;
+  for (const [suffix] of SUFFIX_UNITS) {
+    if (base.endsWith(suffix)) {
+      base = base.slice(0, -suffix.length);
+      break;
+    }
+  }
+  const words = base.replace(/_/g, " ").trim();
+  return words.charAt(0).toUpperCase() + words.slice(1);
+}
+
+/** A number with `digits` significant digits, no exponent for everyday magnitudes. */
+export function num(v, digits = 4) {
+  if (v === null || v === undefined || Number.isNaN(v)) return "—";
+  if (typeof v !== "number") return String(v);
+  if (v === 0) return "0";
+  const a = Math.abs(v);
+  if (a >= 1e6 || a < 1e-4) return v.toExponential(digits - 1);
+  return Number(v.toPrecision(digits)).toString();
+}
+
+export function withUnit(v, unit, digits = 4) {
+  const s = num(v, digits);
+  return s === "—" || !unit ? s : `${s} ${unit}`;
+}
+
+/** Seconds as h:mm:ss (or m:ss.s under a minute and a half). */
+export function duration(s) {
+  if (s === null || s === undefined || !Number.isFinite(s)) return "—";
+  const neg = s < 0;
+  let t = Math.abs(s);
+  if (t < 90) return `${neg ? "-" : ""}${t.toFixed(1)} s`;
+  const h = Math.floor(t / 3600);
+  t -= h * 3600;
+  const m = Math.floor(t / 60);
+  const sec = Math.floor(t - m * 60);
+  const mm = String(m).padStart(2, "0");
+  const ss = String(sec).padStart(2, "0");
+  return `${neg ? "-" : ""}${h}:${mm}:${ss}`;
+}
+
+/** A unix time (s) or ISO string as a local date-time. */
+export function when(t) {
+  if (t === null || t === undefined || t === "") return "—";
+  const d = typeof t === "number" ? new Date(t * 1000) : new Date(t);
+  if (Number.isNaN(d.getTime())) return String(t);
+  return d.toLocaleString(undefined, { hour12: false });
+}
+
+/** "key = value, …" for a values dict (a trip's values, say), with units from the keys. */
+export function valuesText(values) {
+  return Object.entries(values || {})
+    .map(([k, v]) => `${k} = ${typeof v === "number" ? withUnit(v, unitOf(k)) : String(v)}`)
+    .join(", ");
+}
+
+/** Make an element: el("td", {class: "x", text: "hi"}, child, …). */
+export function el(tag, attrs = {}, ...children) {
+  const node = document.createElement(tag);
+  for (const [k, v] of Object.entries(attrs)) {
+    if (v === undefined || v === null || v === false) continue;
+    if (k === "text") node.textContent = v;
+    else if (k === "class") node.className = v;
+    else if (k === "dataset") Object.assign(node.dataset, v);
+    else if (k.startsWith("on") && typeof v === "function") node.addEventListener(k.slice(2), v);
+    else node.setAttribute(k, v === true ? "" : String(v));
+  }
+  for (const c of children) {
+    if (c === null || c === undefined || c === false) continue;
+    node.append(c instanceof Node ? c : document.createTextNode(String(c)));
+  }
+  return node;
+}

@@ -1,0 +1,225 @@
+// Run history: the run log (GET /api/runs, newest first, limit/offset and filters), download
+// links for both CSVs, and a per-run view plotted from the stored cycles
+// (GET /api/runs/{id}/cycles). A server without the run log answers 404: the panel then says
+// "run log not available" and stays empty.
+
+import { api, runLinks } from "./api.js";
+import { duration, el, num, valuesText, when, withUnit } from "./format.js";
+import { renderRunPlots } from "./plots.js";
+
+const PAGE = 20;
+const $ = (id) => document.getElementById(id);
+
+/** Accept the few shapes a run row can come in (run_id or id, outcome or state, ...). */
+function normalise(r) {
+  let spec = r.spec;
+  if (!spec && typeof r.spec_json === "string") {
+    try {
+      spec = JSON.parse(r.spec_json);
+    } catch {
+      spec = {};
+    }
+  }
+  spec = spec || {};
+  const summary = r.summary || {};
+  return {
+    id: r.run_id || r.id,
+    outcome: r.outcome || r.state || "",
+    reason: r.reason || "",
+    started: r.started_at,
+    controller: r.controller || spec.controller || "",
+    frequency: r.frequency_hz !== undefined ? r.frequency_hz : spec.frequency_hz,
+    amplitude: r.amplitude_um !== undefined ? r.amplitude_um : spec.amplitude_um,
+    load: r.normal_force_n !== undefined ? r.normal_force_n : spec.normal_force_n,
+    elapsed: r.elapsed_s !== undefined ? r.elapsed_s : summary.elapsed_s,
+    duration: r.duration_s !== undefined ? r.duration_s : spec.duration_s,
+    live: Boolean(r.live),
+    operator: r.operator !== undefined ? r.operator : spec.operator || "",
+    sample: r.sample_label !== undefined ? r.sample_label : spec.sample_label || "",
+    spec,
+    summary,
+    raw: r,
+  };
+}
+
+function listOf(data) {
+  if (Array.isArray(data)) return { rows: data, total: null };
+  if (data && typeof data === "object") {
+    const rows = data.runs || data.items || data.results || [];
+    return { rows, total: data.total !== undefined ? data.total : data.count !== undefined ? data.count : null };
+  }
+  return { rows: [], total: null };
+}
+
+function unixOf(localValue) {
+  if (!localValue) return null;
+  const t = new Date(localValue).getTime();
+  return Number.isNaN(t) ? null : t / 1000;
+}
+
+export class HistoryPanel {
+  constructor() {
+    this.form = $("history-filters");
+    this.body = document.querySelector("#history-table tbody");
+    this.message = $("history-message");
+    this.offset = 0;
+    this.available = null;
+    this.loading = false;
+    this.form.addEventListener("submit", (ev) => {
+      ev.preventDefault();
+      this.offset = 0;
+      this.refresh();
+    });
+    this.form.elements.decimate.addEventListener("change", () => this.refresh());
+    $("history-prev").addEventListener("click", () => {
+      this.offset = Math.max(0, this.offset - PAGE);
+      this.refresh();
+    });
+    $("history-next").addEventListener("click", () => {
+      this.offset += PAGE;
+      this.refresh();
+    });
+    $("run-view-close").addEventListener("click", () => ($("run-view").hidden = true));
+  }
+
+  query() {
+    const f = this.form.elements;
+    const q = { limit: String(PAGE), offset: String(this.offset) };
+    if (f.outcome.value) q.outcome = f.outcome.value;
+    if (f.operator.value.trim()) q.operator = f.operator.value.trim();
+    if (f.sample.value.trim()) q.sample = f.sample.value.trim();
+    const since = unixOf(f.since.value);
+    const until = unixOf(f.until.value);
+    if (since !== null) q.since = String(since);
+    if (until !== null) q.until = String(until);
+    return q;
+  }
+
+  async refresh() {
+    if (this.loading) return;
+    this.loading = true;
+    try {
+      await this.load();
+    } finally {
+      this.loading = false;
+    }
+  }
+
+  async load() {
+    const res = await api.runs(this.query());
+    const panel = this.form.closest("section");
+    if (res.status === 404) {
+      this.available = false;
+      panel.dataset.runLog = "unavailable";
+      this.message.textContent = "Run log not available: this server has no /api/runs yet. Live operation works; past runs cannot be browsed.";
+      this.body.replaceChildren();
+      $("history-prev").disabled = $("history-next").disabled = true;
+      return;
+    }
+    if (!res.ok) {
+      panel.dataset.runLog = "error";
+      this.message.textContent = `run log: ${res.message}`;
+      return;
+    }
+    this.available = true;
+    panel.dataset.runLog = "available";
+    const { rows, total } = listOf(res.data);
+    const decimate = this.form.elements.decimate.value;
+    this.body.replaceChildren(...rows.map((r) => this.row(normalise(r), decimate)));
+    const last = this.offset + rows.length;
+    this.message.textContent = rows.length
+      ? `runs ${this.offset + 1}–${last}${total !== null ? ` of ${total}` : ""}`
+      : "no run matches";
+    $("history-page").textContent = rows.length ? `${this.offset + 1}–${last}` : "";
+    $("history-prev").disabled = this.offset === 0;
+    $("history-next").disabled = total !== null ? last >= total : rows.length < PAGE;
+  }
+
+  row(r, decimate) {
+    const setPoint = [withUnit(r.frequency, "Hz"), withUnit(r.amplitude, "µm"), r.load !== undefined ? withUnit(r.load, "N") : null]
+      .filter(Boolean)
+      .join(" / ");
+    return el(
+      "tr",
+      { dataset: { runId: r.id, outcome: r.outcome } },
+      el("td", { text: when(r.started) }),
+      el("td", { class: "mono small", text: r.id }),
+      el("td", {}, el("span", { class: `outcome outcome-${r.outcome}`, text: r.live ? `${r.outcome} (recording)` : r.outcome, title: r.reason })),
+      el("td", { text: r.controller }),
+      el("td", { text: setPoint }),
+      el("td", { text: `${duration(r.elapsed)}${r.duration ? ` / ${duration(r.duration)}` : ""}` }),
+      el("td", { text: r.operator }),
+      el("td", { text: r.sample }),
+      el(
+        "td",
+        { class: "downloads" },
+        el("a", { href: runLinks.cyclesCsv(r.id), download: "", class: "csv-cycles", text: "cycles.csv" }),
+        " ",
+        el("a", { href: runLinks.samplesCsv(r.id, decimate), download: "", class: "csv-samples", text: decimate === "1" ? "samples.csv" : `samples.csv (1:${decimate})` }),
+      ),
+      el("td", {}, el("button", { type: "button", class: "small view-run", text: "view", onclick: () => this.show(r.id) })),
+    );
+  }
+
+  async show(id) {
+    const view = $("run-view");
+    view.hidden = false;
+    view.dataset.runId = id;
+    $("run-view-id").textContent = id;
+    const summaryBox = $("run-view-summary");
+    summaryBox.textContent = "loading…";
+    const [detail, cycles] = await Promise.all([api.run(id), api.runCycles(id)]);
+    if (!detail.ok) {
+      summaryBox.textContent = `run: ${detail.message}`;
+      return;
+    }
+    const r = normalise(detail.data.run || detail.data);
+    const summary = detail.data.summary || r.summary || {};
+    const spec = detail.data.spec || r.spec;
+    summaryBox.replaceChildren(
+      el("p", {}, el("span", { class: `outcome outcome-${r.outcome}`, text: r.outcome }), ` ${r.reason}`, r.raw.values ? ` ${valuesText(r.raw.values)}` : "", ` · started ${when(r.started)}`),
+      keyValues("set point", {
+        controller: spec.controller,
+        frequency_hz: spec.frequency_hz,
+        amplitude_um: spec.amplitude_um,
+        normal_force_n: spec.normal_force_n,
+        duration_s: spec.duration_s,
+        recipe: spec.recipe,
+        operator: spec.operator,
+        sample_label: spec.sample_label,
+      }),
+      keyValues("summary", summary),
+      el("p", {}, el("a", { href: runLinks.cyclesCsv(id), download: "", text: "cycles.csv" }), " · ", el("a", { href: runLinks.samplesCsv(id, this.form.elements.decimate.value), download: "", text: "samples.csv" })),
+    );
+    const events = detail.data.events || [];
+    $("run-view-events").replaceChildren(
+      ...events.slice(-500).map((e) => {
+        const d = e.data || e;
+        const what = d.type === "state" ? `${d.from} → ${d.to}` : d.action || d.type || e.type;
+        return el("li", { text: `${when(e.at || d.at)}  ${what}${d.reason ? ` (${d.reason})` : ""}${d.by || e.by ? ` by ${d.by || e.by}` : ""}` });
+      }),
+    );
+    const plotDiv = $("run-view-plots");
+    if (cycles.ok && cycles.data) {
+      if (!plotDiv.classList.contains("js-plotly-plot")) plotDiv.textContent = "";
+      const cols = cycles.data.columns || cycles.data;
+      const setPoint = [withUnit(spec.frequency_hz, "Hz"), withUnit(spec.amplitude_um, "µm"), withUnit(spec.normal_force_n, "N")].join(" / ");
+      const stride = cycles.data.stride > 1 ? `, every ${cycles.data.stride}th cycle` : "";
+      renderRunPlots(plotDiv, cols, `stored cycles of ${id}: ${spec.controller || ""} ${setPoint}${stride}`);
+      plotDiv.dataset.points = String((cols.t_s || []).length);
+    } else {
+      if (window.Plotly) window.Plotly.purge(plotDiv);
+      plotDiv.textContent = `cycles: ${cycles.message}`;
+    }
+  }
+}
+
+function keyValues(title, obj) {
+  const entries = Object.entries(obj || {}).filter(([, v]) => v !== undefined && v !== null && v !== "" && typeof v !== "object");
+  return el(
+    "dl",
+    { class: "kv" },
+    el("div", { class: "kv-title", text: title }),
+    ...entries.map(([k, v]) => el("div", {}, el("dt", { text: k }), el("dd", { text: typeof v === "number" ? num(v, 5) : String(v) }))),
+  );
+}

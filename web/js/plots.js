@@ -1,0 +1,478 @@
+// Live plots (plotly.js) over fixed-size buffers, redrawn at most MAX_FPS times a second.
+//
+// * Samples (websocket "page" messages) go into a ring of SAMPLE_CAP rows; the scope figure
+//   shows the waveform (position, drive voltage) and the friction loop of the last
+//   LOOP_CYCLES drive cycles of it.
+// * Cycle metrics go into a ring of CYCLE_CAP rows (the "last 30 s / 2 min" windows) and a
+//   decimating buffer that spans the whole run in OVERVIEW_CAP rows.
+// * Messages only mark the plots dirty; one requestAnimationFrame callback, throttled to
+//   MIN_FRAME_MS (<= 20 frames/s), copies the visible window into preallocated arrays (at most
+//   DISPLAY_POINTS per trace) and calls Plotly.react on ONE figure per frame: the scope
+//   normally, the trend figure at most every TREND_MS (its 30 s window moves by under 2 px in
+//   50 ms, and one Plotly.react costs 15-40 ms in a software-rendered browser: two in one
+//   frame would make a long task).
+// * Axis ranges are rounded to "nice" steps, so between frames they rarely change; while they
+//   stay, a frame only swaps the traces' data with Plotly.animate (redraw: false: the axes are
+//   not rebuilt, half the cost of Plotly.react); a new range goes through Plotly.react.
+// * window.__redraws counts the frames drawn, window.__plotStats the draws and ms per figure.
+//
+// renderRunPlots() draws a stored run's cycles (history view) with the trend layout.
+
+import { Decimator, Ring, Scratch } from "./ring.js";
+
+const MAX_FPS = 20;
+const MIN_FRAME_MS = 1000 / MAX_FPS;
+const SAMPLE_CAP = 4096;
+const CYCLE_CAP = 8192;
+const OVERVIEW_CAP = 2048;
+const DISPLAY_POINTS = 600;
+const LOOP_CYCLES = 5;
+const TREND_MS = 250;
+export const BAND = 0.01; // ±1 % amplitude tolerance band
+
+const SAMPLE_COLS = ["t_s", "position_um", "voltage_v", "friction_n"];
+const CYCLE_COLS = ["t_s", "amplitude_um", "target_um", "offset_um", "friction_coefficient", "thd"];
+
+const C = {
+  pos: "#1f77b4",
+  volt: "#ff7f0e",
+  loop: "#9467bd",
+  amp: "#1f77b4",
+  target: "#444",
+  band: "rgba(44,160,44,0.18)",
+  offset: "#8c564b",
+  mu: "#d62728",
+  thd: "#2ca02c",
+};
+
+const CONFIG_LIVE = { displayModeBar: false, responsive: true, staticPlot: true };
+const CONFIG_STATIC = { displaylogo: false, responsive: true, modeBarButtonsToRemove: ["toImage"] };
+const FONT = { family: "system-ui, sans-serif", size: 11 };
+
+// -- ranges -------------------------------------------------------------------------------
+
+const NICE = [1, 1.2, 1.5, 2, 2.5, 3, 4, 5, 6, 8, 10];
+
+/** Smallest "nice" number (1, 1.2, 1.5, 2, 2.5, 3, 4, 5, 6, 8 × 10^k) >= v > 0. */
+export function niceCeil(v) {
+  if (!(v > 0) || !Number.isFinite(v)) return 1;
+  const e = 10 ** Math.floor(Math.log10(v));
+  for (const m of NICE) if (m * e >= v * (1 - 1e-12)) return m * e;
+  return 10 * e;
+}
+
+/** [lo, hi] rounded outwards to a nice step (about a quarter of the span). */
+function niceSpan(lo, hi, minSpan) {
+  if (!(hi >= lo)) return undefined;
+  const span = Math.max(hi - lo, minSpan || Math.abs(hi) * 1e-3, 1e-12);
+  const step = niceCeil(span / 4);
+  return [Math.floor(lo / step) * step, Math.ceil(hi / step) * step];
+}
+
+/** y range of the amplitude row: around the target so the ±1 % band stays readable. */
+function amplitudeRange(target, ampMin, ampMax) {
+  if (!(target > 0)) return undefined;
+  const lo = Math.max(Math.min(ampMin, target * (1 - 2 * BAND)), target * 0.9);
+  const hi = Math.min(Math.max(ampMax, target * (1 + 2 * BAND)), target * 1.1);
+  return niceSpan(lo, hi);
+}
+
+/**
+ * Ranges of the four trend rows from the cycles at the steady target (after the ramp), so the
+ * start-up transient does not squash the steady values; all cycles when none is steady yet.
+ * cols: {amplitude_um, target_um, offset_um, friction_coefficient, thd_pct}, n rows.
+ * prev: the ranges drawn last; one is kept while the data fit in it and fill at least a
+ * quarter of it, so noise at a step boundary does not rebuild the axes every frame.
+ */
+function trendRanges(cols, n, prev = {}) {
+  const target = n ? cols.target_um[n - 1] : 0;
+  const steady = (k) => Math.abs(cols.target_um[k] - target) <= 1e-9 * Math.max(Math.abs(target), 1);
+  let count = 0;
+  for (let k = 0; k < n; k += 1) if (steady(k)) count += 1;
+  const use = count >= 2 ? steady : () => true;
+  const names = ["amplitude_um", "offset_um", "friction_coefficient", "thd_pct"];
+  const mm = Object.fromEntries(names.map((name) => [name, [Infinity, -Infinity]]));
+  for (let k = 0; k < n; k += 1) {
+    if (!use(k)) continue;
+    for (const name of names) {
+      const v = cols[name][k];
+      if (v < mm[name][0]) mm[name][0] = v;
+      if (v > mm[name][1]) mm[name][1] = v;
+    }
+  }
+  const keep = (old, [lo, hi], make) => {
+    if (old && lo >= old[0] && hi <= old[1] && hi - lo >= 0.25 * (old[1] - old[0])) return old;
+    const next = make(lo, hi);
+    return old && next && next[0] === old[0] && next[1] === old[1] ? old : next;
+  };
+  const fromZero = (lo, hi) => (hi >= 0 ? [0, niceCeil(hi * 1.05 || 1)] : undefined);
+  return {
+    amplitude: keep(prev.amplitude, mm.amplitude_um, (lo, hi) => amplitudeRange(target, lo, hi)),
+    offset: keep(prev.offset, mm.offset_um, (lo, hi) => niceSpan(lo, hi, 0.01)),
+    mu: keep(prev.mu, [0, mm.friction_coefficient[1]], fromZero),
+    thd: keep(prev.thd, [0, mm.thd_pct[1]], fromZero),
+  };
+}
+
+// -- layouts ------------------------------------------------------------------------------
+
+function baseLayout(extra) {
+  return {
+    margin: { l: 56, r: 16, t: 12, b: 36 },
+    font: FONT,
+    paper_bgcolor: "#fff",
+    plot_bgcolor: "#fbfbfd",
+    showlegend: false,
+    hovermode: false,
+    dragmode: false,
+    ...extra,
+  };
+}
+
+const axis = (text, extra) => ({ title: { text, font: FONT }, zeroline: false, automargin: false, ...extra });
+
+/** The four-row trend figure (amplitude + band, offset, μ, THD) over run time. */
+function trendLayout(extra = {}) {
+  return baseLayout({
+    height: 500,
+    xaxis: axis("run time (s)", { anchor: "y4" }),
+    yaxis: axis("amplitude (µm)", { domain: [0.58, 1] }),
+    yaxis2: axis("offset (µm)", { domain: [0.4, 0.54] }),
+    yaxis3: axis("μ", { domain: [0.21, 0.36] }),
+    yaxis4: axis("THD (%)", { domain: [0, 0.17] }),
+    ...extra,
+  });
+}
+
+function withRanges(layout, r) {
+  const put = (name, range) => (range ? { ...layout[name], range } : layout[name]);
+  return { ...layout, yaxis: put("yaxis", r.amplitude), yaxis2: put("yaxis2", r.offset), yaxis3: put("yaxis3", r.mu), yaxis4: put("yaxis4", r.thd) };
+}
+
+function trendTraces(t, amp, target, lo, hi, offset, mu, thd) {
+  const line = (x, y, color, yaxis, extra = {}) => ({ type: "scatter", mode: "lines", x, y, yaxis, line: { color, width: 1.5 }, ...extra });
+  return [
+    line(t, lo, C.band, "y", { line: { width: 0 }, hoverinfo: "skip", name: "-1 %" }),
+    line(t, hi, C.band, "y", { line: { width: 0 }, fill: "tonexty", fillcolor: C.band, hoverinfo: "skip", name: "+1 %" }),
+    line(t, target, C.target, "y", { line: { color: C.target, width: 1, dash: "dash" }, name: "target" }),
+    line(t, amp, C.amp, "y", { name: "amplitude" }),
+    line(t, offset, C.offset, "y2", { name: "offset" }),
+    line(t, mu, C.mu, "y3", { name: "μ" }),
+    line(t, thd, C.thd, "y4", { name: "THD" }),
+  ];
+}
+
+function scopeTraces(t, position, voltage, friction) {
+  return [
+    { type: "scatter", mode: "lines", x: t, y: position, line: { color: C.pos, width: 1.5 }, name: "position" },
+    { type: "scatter", mode: "lines", x: t, y: voltage, yaxis: "y2", line: { color: C.volt, width: 1 }, name: "voltage" },
+    { type: "scatter", mode: "lines", x: position, y: friction, xaxis: "x2", yaxis: "y3", line: { color: C.loop, width: 1.2 }, name: "loop" },
+  ];
+}
+
+/** The scope: waveform (+ drive voltage) on the left, friction loop on the right. */
+function scopeLayout(revision, windowMs, lim, vlim, flim) {
+  return baseLayout({
+    height: 260,
+    datarevision: revision,
+    margin: { l: 56, r: 16, t: 10, b: 36 },
+    xaxis: axis("time (ms, 0 = now)", { domain: [0, 0.55], range: windowMs ? [-windowMs, 0] : undefined, anchor: "y" }),
+    yaxis: axis("position (µm)", { range: lim ? [-lim, lim] : undefined, anchor: "x", zeroline: true }),
+    yaxis2: axis("voltage (V)", { overlaying: "y", side: "right", anchor: "x", showgrid: false, range: vlim ? [-vlim, vlim] : undefined }),
+    xaxis2: axis("position (µm)", { domain: [0.68, 1], range: lim ? [-lim, lim] : undefined, anchor: "y3", zeroline: true }),
+    yaxis3: axis("friction (N)", { anchor: "x2", range: flim ? [-flim, flim] : undefined, zeroline: true }),
+  });
+}
+
+// -- live plots ---------------------------------------------------------------------------
+
+const SWAP = { transition: { duration: 0 }, frame: { duration: 0, redraw: false }, mode: "immediate" };
+
+/** One live figure: Plotly.react when its layout key changes, else a data-only swap. */
+class Figure {
+  constructor(div, traces, layout) {
+    this.div = div;
+    this.key = null;
+    this.swaps = 0;
+    this.reacts = 0;
+    window.Plotly.newPlot(div, traces, layout, CONFIG_LIVE);
+  }
+
+  draw(traces, layout, key) {
+    const P = window.Plotly;
+    if (key === this.key) {
+      this.swaps += 1;
+      P.animate(this.div, { data: traces.map((t) => ({ x: t.x, y: t.y })), traces: traces.map((_, i) => i) }, SWAP);
+      return;
+    }
+    this.key = key;
+    this.reacts += 1;
+    P.react(this.div, traces, layout, CONFIG_LIVE);
+  }
+}
+
+export class LivePlots {
+  constructor({ scope, trends, rate, trendTitle }) {
+    this.divs = { scope, trends };
+    this.rateEl = rate;
+    this.trendTitle = trendTitle;
+    this.samples = new Ring(SAMPLE_CAP, SAMPLE_COLS);
+    this.cycles = new Ring(CYCLE_CAP, CYCLE_COLS);
+    this.overview = new Decimator(OVERVIEW_CAP, CYCLE_COLS);
+    this.sOut = new Scratch(SAMPLE_CAP, ["rel_ms", "position_um", "voltage_v", "friction_n"]);
+    this.cOut = new Scratch(DISPLAY_POINTS + 1, [...CYCLE_COLS, "lo", "hi", "thd_pct"]);
+    this.window = "30";
+    this.frequency = 50;
+    this.target = 0;
+    this.runId = null;
+    this.hidden = false;
+    this.dirty = { samples: false, cycles: false };
+    this.pending = false;
+    this.lastFrame = 0;
+    this.lastTrends = 0;
+    this.revision = 0;
+    this.frames = 0;
+    this.rateSince = performance.now();
+    this.onFrame = null; // called after each drawn frame (readouts)
+    window.__redraws = 0;
+    window.__drawMsTotal = 0;
+    window.__plotStats = { scope: [0, 0], trends: [0, 0] }; // [draws, ms]
+    this.ready = typeof window.Plotly !== "undefined";
+    if (this.ready) {
+      const none = [];
+      this.figs = {
+        scope: new Figure(scope, scopeTraces(none, none, none, none), scopeLayout(0)),
+        trends: new Figure(trends, trendTraces(none, none, none, none, none, none, none, none), trendLayout()),
+      };
+      window.__figures = this.figs;
+    }
+  }
+
+  /** The live tab shown or hidden: nothing is drawn while hidden; the buffers keep filling. */
+  setVisible(visible) {
+    this.hidden = !visible;
+    if (visible) {
+      this.dirty.samples = this.dirty.cycles = true;
+      this.lastTrends = 0;
+      this.schedule();
+    }
+  }
+
+  setWindow(value) {
+    this.window = value;
+    this.trendRanges = null;
+    this.dirty.cycles = true;
+    this.lastTrends = 0;
+    this.schedule();
+  }
+
+  /** A new run (or none): the cycle buffers start over; the sample ring runs on. */
+  setRun(run) {
+    const id = run ? run.run_id : null;
+    if (run && run.spec) {
+      this.frequency = run.spec.frequency_hz || this.frequency;
+      this.target = run.spec.amplitude_um || 0;
+    }
+    if (id && id !== this.runId) {
+      this.cycles.clear();
+      this.overview.clear();
+      this.trendRanges = null;
+      this.dirty.cycles = true;
+      this.schedule();
+    }
+    if (id) this.runId = id;
+  }
+
+  onPage(page) {
+    const cols = page.columns;
+    const n = cols && cols.t_s ? cols.t_s.length : 0;
+    if (!n) return;
+    // rig time restarts with the rig (server restart): start the ring over
+    if (this.samples.length && cols.t_s[0] < this.samples.last("t_s")) this.samples.clear();
+    this.samples.pushColumns(cols, n);
+    this.dirty.samples = true;
+    this.schedule();
+  }
+
+  onCycle(msg) {
+    if (msg.run_id && msg.run_id !== this.runId) this.setRun({ run_id: msg.run_id });
+    const m = msg.metrics;
+    if (this.cycles.length && m.t_s < this.cycles.last("t_s")) {
+      this.cycles.clear();
+      this.overview.clear();
+    }
+    this.cycles.push(m);
+    this.overview.push(m);
+    this.dirty.cycles = true;
+    this.schedule();
+  }
+
+  /** Ask for an animation frame; frames are drawn only every MIN_FRAME_MS (vsync aligned). */
+  schedule() {
+    if (this.pending || !this.ready) return;
+    this.pending = true;
+    requestAnimationFrame(() => this.frame());
+  }
+
+  /** One figure per frame: the trends when due, else the scope. */
+  frame() {
+    this.pending = false;
+    if (this.hidden || (!this.dirty.samples && !this.dirty.cycles)) return;
+    const t0 = performance.now();
+    // a frame is due once MIN_FRAME_MS have passed (less a few ms, so that on a 60 Hz display
+    // every third vsync qualifies: 20 frames/s, not 15)
+    const due = t0 - this.lastFrame >= MIN_FRAME_MS - 5;
+    const trendsDue = due && this.dirty.cycles && t0 - this.lastTrends >= TREND_MS;
+    if (trendsDue) {
+      this.dirty.cycles = false;
+      this.lastTrends = t0;
+      this.timed("trends", () => this.drawTrends());
+    } else if (due && this.dirty.samples) {
+      this.dirty.samples = false;
+      this.timed("scope", () => this.drawScope());
+    } else {
+      this.schedule();
+      return;
+    }
+    this.lastFrame = t0;
+    if (this.onFrame) this.onFrame();
+    const t1 = performance.now();
+    window.__redraws += 1;
+    window.__drawMsTotal += t1 - t0;
+    this.frames += 1;
+    if (t1 - this.rateSince >= 1000) {
+      if (this.rateEl) this.rateEl.textContent = `${((this.frames * 1000) / (t1 - this.rateSince)).toFixed(0)} redraws/s`;
+      this.frames = 0;
+      this.rateSince = t1;
+    }
+    if (this.dirty.samples || this.dirty.cycles) this.schedule();
+  }
+
+  timed(name, fn) {
+    const t0 = performance.now();
+    fn();
+    const st = window.__plotStats[name];
+    st[0] += 1;
+    st[1] += performance.now() - t0;
+  }
+
+  drawScope() {
+    const s = this.samples;
+    if (!s.length) return;
+    const tEnd = s.last("t_s");
+    const span = LOOP_CYCLES / Math.max(this.frequency, 1);
+    const from = s.lowerBound("t_s", tEnd - span);
+    const n = this.sOut.fill(s, from, s.length, 1, ["position_um", "voltage_v", "friction_n"], null);
+    const out = this.sOut.out;
+    let peak = 0;
+    let vpeak = 0;
+    let fpeak = 0;
+    for (let k = 0; k < n; k += 1) {
+      out.rel_ms[k] = (s.at("t_s", from + k) - tEnd) * 1000; // 0 = newest sample
+      peak = Math.max(peak, Math.abs(out.position_um[k]));
+      vpeak = Math.max(vpeak, Math.abs(out.voltage_v[k]));
+      fpeak = Math.max(fpeak, Math.abs(out.friction_n[k]));
+    }
+    const lim = niceCeil(Math.max(peak, this.target, 1) * 1.1);
+    const vlim = niceCeil(Math.max(vpeak, 0.1) * 1.1);
+    const flim = niceCeil(Math.max(fpeak, 0.01) * 1.1);
+    const v = (name) => this.sOut.view(name, n);
+    this.revision += 1;
+    this.figs.scope.draw(
+      scopeTraces(v("rel_ms"), v("position_um"), v("voltage_v"), v("friction_n")),
+      scopeLayout(this.revision, span * 1000, lim, vlim, flim),
+      `${span}|${lim}|${vlim}|${flim}`,
+    );
+  }
+
+  drawTrends() {
+    let buf = this.cycles;
+    let from = 0;
+    let to = buf.length;
+    if (this.window === "all") {
+      buf = this.overview;
+      to = buf.length;
+    } else if (buf.length) {
+      from = buf.lowerBound("t_s", buf.last("t_s") - Number(this.window));
+    }
+    const step = Math.max(1, Math.ceil((to - from) / DISPLAY_POINTS));
+    const out = this.cOut.out;
+    const n = this.cOut.fill(buf, from, to, step, CYCLE_COLS, null);
+    for (let k = 0; k < n; k += 1) {
+      out.lo[k] = out.target_um[k] * (1 - BAND);
+      out.hi[k] = out.target_um[k] * (1 + BAND);
+      out.thd_pct[k] = out.thd[k] * 100;
+    }
+    const v = (name) => this.cOut.view(name, n);
+    this.revision += 1;
+    if (this.trendTitle) {
+      const what = this.window === "all" ? "whole run" : `last ${this.window} s`;
+      const text = `amplitude vs target (±1 % band), offset, μ, THD: ${what}`;
+      if (this.trendTitle.textContent !== text) this.trendTitle.textContent = text;
+    }
+    // x range: the window, its left edge moved in steps of 1/10 of it (whole run: nice span)
+    const t1 = n ? out.t_s[n - 1] : 0;
+    let xr;
+    if (this.window === "all") {
+      xr = [0, niceCeil(Math.max(t1 * 1.05, 1))];
+    } else {
+      const width = Number(this.window);
+      const stepW = width / 10;
+      const left = Math.max(0, Math.ceil((t1 - width) / stepW) * stepW);
+      xr = [left, left + width + stepW];
+    }
+    const ranges = trendRanges(out, n, this.trendRanges || {});
+    this.trendRanges = ranges;
+    this.figs.trends.draw(
+      trendTraces(v("t_s"), v("amplitude_um"), v("target_um"), v("lo"), v("hi"), v("offset_um"), v("friction_coefficient"), v("thd_pct")),
+      withRanges(trendLayout({ datarevision: this.revision, xaxis: { ...trendLayout().xaxis, range: xr } }), ranges),
+      JSON.stringify([xr, ranges]),
+    );
+  }
+}
+
+// -- stored runs --------------------------------------------------------------------------
+
+/** Plots of a stored run (history): columns {t_s: [...], amplitude_um: [...], ...}. */
+export function renderRunPlots(div, cols, title) {
+  const P = window.Plotly;
+  if (!P) return;
+  const t = cols.t_s || [];
+  const step = Math.max(1, Math.ceil(t.length / 4000));
+  const pick = (name, fn) => {
+    const src = cols[name] || [];
+    const out = [];
+    for (let k = 0; k < src.length; k += step) out.push(fn ? fn(src[k]) : src[k]);
+    return out;
+  };
+  const c = {
+    t_s: pick("t_s"),
+    amplitude_um: pick("amplitude_um"),
+    target_um: pick("target_um"),
+    offset_um: pick("offset_um"),
+    friction_coefficient: pick("friction_coefficient"),
+    thd_pct: pick("thd", (x) => x * 100),
+  };
+  const text = `${title || "stored cycles"}${step > 1 ? ` (every ${step}th cycle shown)` : ""}`;
+  const layout = trendLayout({
+    hovermode: "x",
+    dragmode: "zoom",
+    margin: { l: 56, r: 16, t: 30, b: 36 },
+    title: { text, font: { size: 12 }, x: 0.01, xanchor: "left" },
+  });
+  P.react(
+    div,
+    trendTraces(
+      c.t_s,
+      c.amplitude_um,
+      c.target_um,
+      c.target_um.map((x) => x * (1 - BAND)),
+      c.target_um.map((x) => x * (1 + BAND)),
+      c.offset_um,
+      c.friction_coefficient,
+      c.thd_pct,
+    ),
+    withRanges(layout, trendRanges(c, c.t_s.length)),
+    CONFIG_STATIC,
+  );
+}

@@ -1,0 +1,83 @@
+// The recipe picker: built-in recipes (GET /api/recipes) and the paper's presets
+// (GET /api/presets) fill the form's set points; the recipe's notes and its unconfirmed
+// values are shown next to it (they are editable defaults, never hard-wired limits).
+
+import { api } from "./api.js";
+import { el, valuesText } from "./format.js";
+
+const SET_POINTS = ["frequency_hz", "amplitude_um", "normal_force_n", "duration_s"];
+
+export class RecipePicker {
+  constructor(select, info, form) {
+    this.select = select;
+    this.info = info;
+    this.form = form;
+    this.choices = new Map(); // option value -> {spec, recipe?, condition?}
+    select.addEventListener("change", () => this.apply(select.value));
+  }
+
+  async load() {
+    const [recipes, presets] = await Promise.all([api.recipes(), api.presets()]);
+    this.select.replaceChildren(el("option", { value: "", text: "— custom —" }));
+    this.choices.clear();
+    if (recipes.ok && Array.isArray(recipes.data)) {
+      for (const r of recipes.data) {
+        const group = el("optgroup", { label: `${r.title}` });
+        (r.conditions || []).forEach((c, i) => {
+          const key = `recipe:${r.name}:${i}`;
+          const spec = Object.fromEntries(SET_POINTS.filter((k) => c[k] !== undefined).map((k) => [k, c[k]]));
+          spec.recipe = r.name;
+          spec.recipe_condition = i; // ignored by a form whose schema has no such field
+          this.choices.set(key, { spec, recipe: r, condition: c });
+          group.append(el("option", { value: key, text: c.label || `${r.name} #${i + 1}` }));
+        });
+        this.select.append(group);
+      }
+    }
+    if (presets.ok && Array.isArray(presets.data)) {
+      const group = el("optgroup", { label: "Paper presets (Tables III / IV)" });
+      for (const p of presets.data) {
+        const key = `preset:${p.name}`;
+        this.choices.set(key, { spec: { ...p.spec, recipe: null, recipe_condition: null }, preset: p });
+        group.append(el("option", { value: key, text: p.title || p.name }));
+      }
+      this.select.append(group);
+    }
+    if (!recipes.ok && !presets.ok) this.info.textContent = `recipes unavailable (${recipes.message})`;
+  }
+
+  apply(key) {
+    const choice = this.choices.get(key);
+    this.info.replaceChildren();
+    this.info.hidden = !choice;
+    if (!choice) {
+      this.form.setValue("recipe", null);
+      this.form.setValue("recipe_condition", null);
+      return;
+    }
+    for (const [path, value] of Object.entries(choice.spec)) this.form.setValue(path, value);
+    if (choice.recipe) {
+      const r = choice.recipe;
+      const c = choice.condition;
+      const bands = Object.entries(c.tolerances || {})
+        .map(([k, t]) => `${k} ${t.plus_minus !== undefined ? `± ${t.plus_minus}` : valuesText(t)}`)
+        .join("; ");
+      const extras = valuesText(
+        Object.fromEntries(
+          ["fluid_temperature_c", "fluid_volume_ml"].filter((k) => c[k] !== null && c[k] !== undefined).map((k) => [k, c[k]]),
+        ),
+      );
+      this.info.append(
+        el("div", {}, el("b", { text: r.standard }), ` (edition: ${r.edition || "unspecified"})`),
+        extras ? el("div", { class: "muted", text: `not set by the rig: ${extras}` }) : null,
+        bands ? el("div", { class: "muted", text: `tolerances: ${bands}` }) : null,
+        r.unconfirmed && r.unconfirmed.length
+          ? el("div", { class: "unconfirmed", text: `unconfirmed (editable defaults): ${r.unconfirmed.join(", ")}` })
+          : null,
+        r.notes ? el("details", {}, el("summary", { text: "notes" }), el("p", { text: r.notes })) : null,
+      );
+    } else if (choice.preset) {
+      this.info.append(el("div", { class: "muted", text: choice.preset.title }));
+    }
+  }
+}

@@ -1,0 +1,210 @@
+// Link and rig health, rig state, run progress, latest readouts and the trip banner.
+//
+// Health, most severe first: "disconnected" (socket closed, reconnecting with backoff),
+// "unauthorised" (the server refused the socket: log in), "stale" (open, but no heartbeat
+// for more than 3 s), "tripped" (a trip is latched), "fault" (the rig link or the control
+// worker is down), "connected".
+
+import { duration, el, num, valuesText, when } from "./format.js";
+
+const $ = (id) => document.getElementById(id);
+const ACTIVE = new Set(["starting", "running"]);
+
+export class StatusPanel {
+  constructor() {
+    this.link = { phase: "connecting" };
+    this.rigHealth = null;
+    this.state = null; // StateInfo
+    this.run = null; // RunInfo
+    this.latest = null; // cycle metrics
+    this.trip = null;
+    this.offlineSince = null;
+    this.noticeTimer = null;
+    this.ackButton = $("ack-button");
+  }
+
+  get stateName() {
+    return this.state ? this.state.state : "unknown";
+  }
+
+  get active() {
+    return ACTIVE.has(this.stateName);
+  }
+
+  setLink(status) {
+    const wasOpen = this.link.phase === "open";
+    this.link = status;
+    if (status.phase !== "open" && status.everConnected && this.offlineSince === null && (wasOpen || status.phase === "closed")) {
+      this.offlineSince = Date.now();
+    }
+    if (status.reconnected) {
+      const away = this.offlineSince ? (Date.now() - this.offlineSince) / 1000 : null;
+      this.notice(`Reconnected to the server at ${new Date().toLocaleTimeString(undefined, { hour12: false })}${away ? ` after ${away.toFixed(1)} s offline` : ""}.`, "ok", 10000);
+      this.offlineSince = null;
+    } else if (status.phase !== "open" && this.offlineSince !== null) {
+      const next = status.retryInMs !== null ? `, next try in ${(status.retryInMs / 1000).toFixed(1)} s` : "";
+      this.notice(
+        `Connection to the server lost at ${new Date(this.offlineSince).toLocaleTimeString(undefined, { hour12: false })}: reconnecting by itself (attempt ${status.tryNumber}${next}). The plots resume when it is back.`,
+        "warn",
+      );
+    }
+    this.renderHealth();
+  }
+
+  hideNotice() {
+    clearTimeout(this.noticeTimer);
+    $("notice").hidden = true;
+  }
+
+  notice(text, kind, hideAfterMs) {
+    const box = $("notice");
+    box.textContent = text;
+    box.dataset.kind = kind;
+    box.hidden = false;
+    clearTimeout(this.noticeTimer);
+    if (hideAfterMs) this.noticeTimer = setTimeout(() => (box.hidden = true), hideAfterMs);
+  }
+
+  onHello(msg) {
+    this.rigHealth = msg.rig ? msg.rig.health : null;
+    this.latest = msg.latest || null;
+    this.setState(msg.state, msg.run);
+  }
+
+  onHeartbeat(msg) {
+    this.rigHealth = { ...msg.health, dropped_pages: msg.dropped_pages };
+    this.renderHealth();
+  }
+
+  setState(state, run) {
+    this.state = state;
+    if (run !== undefined) this.run = run;
+    if (state && state.state === "tripped") {
+      this.setTrip({ reason: state.reason, values: state.values, run_id: state.run_id });
+    } else if (state && state.state !== "tripped") {
+      this.setTrip(null);
+    }
+    if (state && state.state === "starting") this.latest = null;
+    this.renderState();
+    this.renderHealth();
+    this.renderProgress();
+  }
+
+  onCycle(msg) {
+    this.latest = msg.metrics;
+  }
+
+  setTrip(trip) {
+    this.trip = trip;
+    const banner = $("trip-banner");
+    banner.hidden = !trip;
+    document.body.classList.toggle("tripped", Boolean(trip));
+    if (!trip) return;
+    $("trip-reason").textContent = trip.reason || "unknown";
+    $("trip-run").textContent = trip.run_id ? `run ${trip.run_id}` : "";
+    const dl = $("trip-values");
+    dl.replaceChildren();
+    for (const [k, v] of Object.entries(trip.values || {})) {
+      dl.append(el("div", {}, el("dt", { text: k }), el("dd", { text: typeof v === "number" ? num(v, 5) : String(v) })));
+    }
+  }
+
+  health() {
+    const l = this.link;
+    if (l.phase !== "open") {
+      if (l.phase === "idle") return ["unauthorised", "not connected: log in"];
+      if (l.closeCode === 1008) return ["unauthorised", `not authorised: ${l.closeReason || "log in"}`];
+      if (l.phase === "connecting") return ["disconnected", l.everConnected ? `reconnecting (attempt ${l.tryNumber})…` : "connecting…"];
+      const next = l.retryInMs !== null && l.retryInMs !== undefined ? ` in ${(l.retryInMs / 1000).toFixed(1)} s` : "";
+      return ["disconnected", `disconnected: reconnecting${next} (attempt ${l.tryNumber})`];
+    }
+    if (l.stale) return ["stale", `stale: no heartbeat for ${(l.heartbeatAgeMs / 1000).toFixed(1)} s`];
+    if (this.stateName === "tripped") return ["tripped", `tripped: ${this.state.reason || ""}`];
+    const h = this.rigHealth;
+    if (h && (h.worker_alive === false || h.link_ok === false || h.connected === false)) {
+      const what = h.worker_alive === false ? "control worker stopped" : "rig link down";
+      return ["fault", `connected, ${what}`];
+    }
+    return ["connected", "connected"];
+  }
+
+  renderHealth() {
+    const [kind, text] = this.health();
+    const box = $("health");
+    box.dataset.health = kind;
+    document.body.dataset.health = kind;
+    $("health-text").textContent = text;
+    const h = this.rigHealth;
+    const l = this.link;
+    const parts = [];
+    if (l.phase === "open" && l.heartbeatAgeMs !== null && l.heartbeatAgeMs !== undefined) {
+      parts.push(`heartbeat ${(l.heartbeatAgeMs / 1000).toFixed(1)} s ago`);
+    }
+    if (h) {
+      parts.push(`rig ${h.connected ? "connected" : "not connected"}`);
+      if (h.driving) parts.push("driving");
+      if (h.overruns) parts.push(`${h.overruns} overruns`);
+      if (h.dropped_pages) parts.push(`${h.dropped_pages} pages dropped`);
+    }
+    $("link-detail").textContent = parts.join(" · ");
+  }
+
+  renderState() {
+    const s = this.stateName;
+    $("rig-state").dataset.state = s;
+    $("rig-state-text").textContent = s;
+    $("run-id").textContent = this.run ? this.run.run_id : "";
+    const out = $("run-outcome");
+    const st = this.state;
+    if (st && !ACTIVE.has(s) && s !== "idle" && this.run) {
+      const by = st.by ? ` by ${st.by}` : "";
+      const vals = valuesText(st.values);
+      out.textContent = `${s}: ${st.reason || ""}${by}${vals ? ` (${vals})` : ""} at ${when(st.at)}`;
+      out.dataset.state = s;
+    } else if (ACTIVE.has(s)) {
+      out.textContent = `${s}${st && st.by ? `, started by ${st.by}` : ""}`;
+      out.dataset.state = s;
+    } else {
+      out.textContent = "";
+    }
+  }
+
+  /** Progress and readouts (called once per drawn frame, so the DOM is written ≤ 20/s). */
+  renderProgress() {
+    const run = this.run;
+    let elapsed = null;
+    let total = null;
+    if (run) {
+      total = run.duration_s;
+      elapsed = this.active && this.latest && this.latest.t_s !== undefined ? Math.max(this.latest.t_s, run.elapsed_s || 0) : run.elapsed_s;
+    }
+    const pct = total ? Math.min(100, Math.max(0, (100 * (elapsed || 0)) / total)) : 0;
+    $("progress-bar").style.width = `${pct.toFixed(1)}%`;
+    $("progress-bar").dataset.state = this.stateName;
+    $("progress-pct").textContent = `${pct.toFixed(pct < 10 ? 1 : 0)} %`;
+    $("elapsed").textContent = run ? duration(elapsed) : "—";
+    $("remaining").textContent = run && this.active ? duration(Math.max(0, total - (elapsed || 0))) : run ? duration(0) : "—";
+    this.renderReadouts();
+  }
+
+  renderReadouts() {
+    const m = this.latest || {};
+    const put = (id, value, text) => {
+      const node = $(id);
+      const v = value === undefined || value === null ? "" : String(value);
+      if (node.dataset.value !== v) node.dataset.value = v;
+      if (node.textContent !== text) node.textContent = text; // touch the DOM only on a change
+    };
+    const err = m.target_um > 0 ? (m.amplitude_um / m.target_um - 1) * 100 : null;
+    const fixed = (v, digits, unit) => (typeof v === "number" && Number.isFinite(v) ? `${v.toFixed(digits)}${unit ? ` ${unit}` : ""}` : "—");
+    put("latest-amplitude", m.amplitude_um, fixed(m.amplitude_um, 2, "µm"));
+    put("latest-target", m.target_um, fixed(m.target_um, 2, "µm"));
+    put("latest-error", err, err === null ? "—" : `${err >= 0 ? "+" : ""}${err.toFixed(3)} %`);
+    $("latest-error").dataset.inBand = err !== null && Math.abs(err) <= 1 ? "true" : "false";
+    put("latest-offset", m.offset_um, fixed(m.offset_um, 3, "µm"));
+    put("latest-mu", m.friction_coefficient, fixed(m.friction_coefficient, 4, ""));
+    put("latest-thd", m.thd, fixed(m.thd === undefined ? undefined : m.thd * 100, 2, "%"));
+    put("latest-load", m.normal_force_n, fixed(m.normal_force_n, 3, "N"));
+    put("latest-voltage", m.peak_voltage_v, fixed(m.peak_voltage_v, 2, "V"));
+  }
+}
