@@ -152,3 +152,34 @@ def test_restart_keeps_queue_and_never_restarts_the_interrupted_item(
         runs = c.get("/api/runs", params={"limit": 10}).json()
     states = {r["run_id"]: r["outcome"] for r in runs["runs"]}
     assert by_id[long_id]["run_id"] in states and states[by_id[long_id]["run_id"]] == "interrupted"
+
+
+def test_real_hardware_items_wait_for_the_operator() -> None:
+    """Without auto-confirm (the serial rig), an item waits until confirmed, then runs."""
+    import time
+
+    from server.devices.sim_rig import SimulatedRig
+    from server.runs.manager import RigService
+    from server.scheduling.queue import MemoryStore, Queue
+    from server.spec import TestSpec
+
+    svc = RigService(SimulatedRig(speed=None), lambda _m: None, rig_id="t")
+    svc.start_worker()
+    try:
+        q = Queue(MemoryStore(), svc, auto_confirm=False)
+        (item,) = q.add([TestSpec(**SHORT)], by="op")
+        for _ in range(5):
+            q.step()
+        assert q.items[item.id].status == "awaiting_operator"
+        assert svc.machine.state.value == "idle"  # nothing started by itself
+        q.confirm(item.id, by="op@bench")
+        q.step()
+        assert q.items[item.id].status == "running"
+        deadline = time.monotonic() + 30
+        while q.items[item.id].status != "done" and time.monotonic() < deadline:
+            q.step()
+            time.sleep(0.02)
+        assert q.items[item.id].outcome == "completed"
+        assert q.items[item.id].confirmed_by == "op@bench"
+    finally:
+        svc.shutdown()
