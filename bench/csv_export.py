@@ -13,12 +13,8 @@ MB here is 10^6 bytes. The last line is ``mb_per_s=<n> rss_growth_mb=<n>``.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import shutil
-import signal
-import socket
-import subprocess
 import sys
 import tempfile
 import threading
@@ -28,30 +24,8 @@ from pathlib import Path
 import httpx
 import psutil
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def start_server(data_dir: Path, port: int) -> subprocess.Popen[bytes]:
-    log = (data_dir / "server.log").open("wb")
-    cmd = [sys.executable, "-m", "server.cli", "serve", "--port", str(port)]
-    cmd += ["--data-dir", str(data_dir), "--speed", "max", "--log-level", "warning"]
-    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise SystemExit(f"server exited {proc.returncode}: see {data_dir / 'server.log'}")
-        try:
-            if httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=1).status_code == 200:
-                return proc
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.2)
-    proc.kill()
-    raise SystemExit("server did not come up within 120 s")
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from tests.conftest import start_server
 
 
 class PeakRss:
@@ -85,15 +59,11 @@ def main() -> int:
     args = ap.parse_args()
 
     data_dir = Path(tempfile.mkdtemp(prefix="hfrr-bench-csv-"))
-    port = free_port()
-    proc = start_server(data_dir, port)
+    srv = start_server(data_dir, "--speed", "max", "--log-level", "warning")
+    proc = srv.proc
     try:
-        token = json.loads((data_dir / "tokens.json").read_text())["operator"]
-        client = httpx.Client(
-            base_url=f"http://127.0.0.1:{port}",
-            headers={"Authorization": f"Bearer {token}"},
-            timeout=60.0,
-        )
+        client = srv.client(srv.operator)
+        client.timeout = httpx.Timeout(60.0)
         spec = {"controller": "dac", "frequency_hz": 50, "amplitude_um": 200}
         t0 = time.perf_counter()
         r = client.post("/api/rig/start", json={**spec, "duration_s": args.duration_s})
@@ -131,11 +101,7 @@ def main() -> int:
         print(f"mb_per_s={n_bytes / 1e6 / dt:.1f} rss_growth_mb={growth:.1f}")
         return 0
     finally:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(60)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        srv.stop()
         if args.keep:
             print(f"data kept in {data_dir}", file=sys.stderr)
         else:

@@ -24,18 +24,15 @@ Needs Debian's chromium (/usr/bin/chromium) and the playwright Python package (n
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import signal
-import socket
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
-import httpx
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from tests.conftest import start_server
 
 CHROMIUM = os.environ.get("HFRR_CHROMIUM", "/usr/bin/chromium")
 CHROMIUM_FLAGS = [
@@ -73,41 +70,6 @@ PAGE_STATS = """() => ({
 MIB = 1024 * 1024
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def start_server(data_dir: Path, port: int, speed: str) -> subprocess.Popen[bytes]:
-    log = (data_dir / "server.log").open("wb")
-    cmd = [sys.executable, "-m", "server.cli", "serve", "--port", str(port)]
-    cmd += ["--data-dir", str(data_dir), "--speed", speed]
-    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
-    deadline = time.monotonic() + 90
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise SystemExit(f"server exited {proc.returncode}; see {data_dir / 'server.log'}")
-        try:
-            if httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=1).status_code == 200:
-                return proc
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.2)
-    proc.kill()
-    raise SystemExit("server did not come up within 90 s")
-
-
-def stop_server(proc: subprocess.Popen[bytes]) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
-
-
 def heap_used(cdp: Any, collect: bool) -> float:
     if collect:
         cdp.send("HeapProfiler.collectGarbage")
@@ -132,14 +94,11 @@ def main(argv: list[str] | None = None) -> int:
     measured_s = args.minutes * 60.0
     with tempfile.TemporaryDirectory(prefix="hfrr-soak-") as tmp:
         data_dir = Path(tmp)
-        port = free_port()
-        base = f"http://127.0.0.1:{port}"
-        proc = start_server(data_dir, port, args.speed)
+        srv = start_server(data_dir, "--speed", args.speed)
+        base = srv.base
         try:
-            tokens = json.loads((data_dir / "tokens.json").read_text())
-            op = httpx.Client(
-                base_url=base, headers={"Authorization": f"Bearer {tokens['operator']}"}
-            )
+            tokens = srv.tokens()
+            op = srv.op()
             duration_s = (args.warmup_s + measured_s + 120.0) * float(args.speed)
             spec = {
                 "controller": "dac",
@@ -208,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
             rig = op.get("/api/rig").json()
             op.post("/api/rig/stop")
         finally:
-            stop_server(proc)
+            srv.stop()
 
     redraws_per_s = (s1["redraws"] - s0["redraws"]) / (t1 - t0)
     growth_mb = (h1 - h0) / MIB
