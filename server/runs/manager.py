@@ -555,7 +555,8 @@ def _sample_period(block: SampleBlock) -> float:
 
 
 def _round(a: np.ndarray, nd: int) -> list[float]:
-    return [float(v) for v in np.round(a, nd)]
+    out: list[float] = np.round(a, nd).tolist()
+    return out
 
 
 def _state_info(tr: Transition) -> StateInfo:
