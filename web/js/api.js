@@ -31,13 +31,32 @@ export function errorText(resp, data) {
   const detail = data && data.detail;
   if (typeof detail === "string") return `${resp.status}: ${detail}`;
   if (Array.isArray(detail)) {
-    return detail.map((d) => `${(d.loc || []).filter((p) => p !== "body").join(".")}: ${d.msg}`).join("; ");
+    return fieldErrors(detail).map((e) => (e.path ? `${e.path}: ${e.msg}` : e.msg)).join("; ");
   }
   return `${resp.status} ${resp.statusText || ""}`.trim();
 }
 
 export const getJSON = (path) => request("GET", path);
 export const postJSON = (path, body) => request("POST", path, body === undefined ? {} : body);
+export const deleteJSON = (path) => request("DELETE", path);
+
+/**
+ * The field errors of a FastAPI 422 as [{path, msg}], `path` the dotted field name inside the
+ * model (e.g. "limits.travel_limit_um"): "body", list indices, pydantic's union branch tags
+ * ("function-after[...]", "list[...]") and a leading `strip` part ("spec") are dropped, and
+ * the "should be a valid list" noise of a body that may be one item or a list is left out.
+ */
+export function fieldErrors(detail, strip) {
+  if (!Array.isArray(detail)) return [];
+  const out = [];
+  for (const d of detail) {
+    if (d && d.type === "list_type" && (d.loc || []).some((p) => String(p).startsWith("list["))) continue;
+    let parts = (d.loc || []).filter((p) => p !== "body" && typeof p !== "number" && !/[[(]/.test(String(p)));
+    if (strip && parts[0] === strip) parts = parts.slice(1);
+    out.push({ path: parts.join("."), msg: String(d.msg || "").replace(/^Value error, /, "") });
+  }
+  return out;
+}
 
 export const api = {
   whoami: () => getJSON("/api/whoami"),
@@ -54,6 +73,14 @@ export const api = {
   runs: (query) => getJSON(`/api/runs?${new URLSearchParams(query)}`),
   run: (id) => getJSON(`/api/runs/${encodeURIComponent(id)}`),
   runCycles: (id, maxPoints = 4000) => getJSON(`/api/runs/${encodeURIComponent(id)}/cycles?max_points=${maxPoints}`),
+  saveResult: (id, scar) => postJSON(`/api/runs/${encodeURIComponent(id)}/result`, scar),
+  queue: () => getJSON("/api/queue"),
+  enqueue: (requests) => postJSON("/api/queue", requests),
+  reorderQueue: (ids) => postJSON("/api/queue/reorder", { ids }),
+  removeQueued: (id) => deleteJSON(`/api/queue/${encodeURIComponent(id)}`),
+  confirmQueued: (id) => postJSON(`/api/queue/${encodeURIComponent(id)}/confirm`),
+  pauseQueue: () => postJSON("/api/queue/pause"),
+  resumeQueue: () => postJSON("/api/queue/resume"),
 };
 
 export const runLinks = {

@@ -267,6 +267,26 @@ export class SpecForm {
     return spec;
   }
 
+  /** Only these fields (those the form has), checked like collect(): {path: value} or null. */
+  collectPaths(paths) {
+    const out = {};
+    const bad = [];
+    for (const path of paths) {
+      const entry = this.fields.get(path);
+      if (!entry) continue;
+      const res = this.check(entry);
+      if (res.ok) out[path] = res.value;
+      else bad.push(entry);
+    }
+    if (bad.length) {
+      this.reveal(bad[0]);
+      this.formError.textContent = `${bad.length} field${bad.length > 1 ? "s" : ""} to fix; nothing was sent.`;
+      return null;
+    }
+    this.formError.textContent = "";
+    return out;
+  }
+
   reveal(entry) {
     for (let node = entry.row.parentElement; node; node = node.parentElement) {
       if (node.tagName === "DETAILS") node.open = true;

@@ -1,11 +1,13 @@
 // Run history: the run log (GET /api/runs, newest first, limit/offset and filters), download
 // links for both CSVs, and a per-run view plotted from the stored cycles
-// (GET /api/runs/{id}/cycles). A server without the run log answers 404: the panel then says
-// "run log not available" and stays empty.
+// (GET /api/runs/{id}/cycles) with the run's scar result (entry form for the operator) and its
+// recipe conformance (results.js). A server without the run log answers 404: the panel then
+// says "run log not available" and stays empty.
 
 import { api, runLinks } from "./api.js";
 import { duration, el, num, valuesText, when, withUnit } from "./format.js";
 import { renderRunPlots } from "./plots.js";
+import { conformanceCell, renderRunResults, resultCell } from "./results.js";
 
 const PAGE = 20;
 const $ = (id) => document.getElementById(id);
@@ -38,6 +40,8 @@ function normalise(r) {
     sample: r.sample_label !== undefined ? r.sample_label : spec.sample_label || "",
     spec,
     summary,
+    result: r.result || null,
+    conformance: r.conformance || null,
     raw: r,
   };
 }
@@ -65,6 +69,10 @@ export class HistoryPanel {
     this.offset = 0;
     this.available = null;
     this.loading = false;
+    this.again = false;
+    this.operator = false;
+    this.shown = null; // the run shown in the per-run view (GET /api/runs/{id})
+    this.showSeq = 0;
     this.form.addEventListener("submit", (ev) => {
       ev.preventDefault();
       this.offset = 0;
@@ -96,13 +104,36 @@ export class HistoryPanel {
   }
 
   async refresh() {
-    if (this.loading) return;
+    if (this.loading) {
+      this.again = true; // once more when this one is back (a run ended, a result was saved)
+      return;
+    }
     this.loading = true;
     try {
-      await this.load();
+      do {
+        this.again = false;
+        await this.load();
+      } while (this.again);
     } finally {
       this.loading = false;
     }
+  }
+
+  /** Role: the result entry form is the operator's. */
+  setOperator(op) {
+    if (op === this.operator) return;
+    this.operator = op;
+    if (this.shown && !$("run-view").hidden) this.renderResults(this.shown);
+  }
+
+  renderResults(run) {
+    renderRunResults($("run-view-results"), run, {
+      operator: this.operator,
+      onSaved: (record) => {
+        run.result = record;
+        this.refresh();
+      },
+    });
   }
 
   async load() {
@@ -150,6 +181,8 @@ export class HistoryPanel {
       el("td", { text: `${duration(r.elapsed)}${r.duration ? ` / ${duration(r.duration)}` : ""}` }),
       el("td", { text: r.operator }),
       el("td", { text: r.sample }),
+      el("td", { class: "conformance-cell" }, conformanceCell(r.conformance)),
+      el("td", { class: "result-col" }, resultCell(r.result)),
       el(
         "td",
         { class: "downloads" },
@@ -168,11 +201,17 @@ export class HistoryPanel {
     $("run-view-id").textContent = id;
     const summaryBox = $("run-view-summary");
     summaryBox.textContent = "loading…";
+    $("run-view-results").replaceChildren();
+    this.shown = null;
+    const seq = ++this.showSeq;
     const [detail, cycles] = await Promise.all([api.run(id), api.runCycles(id)]);
+    if (seq !== this.showSeq) return; // another run was asked for meanwhile
     if (!detail.ok) {
       summaryBox.textContent = `run: ${detail.message}`;
       return;
     }
+    this.shown = detail.data;
+    this.renderResults(detail.data);
     const r = normalise(detail.data.run || detail.data);
     const summary = detail.data.summary || r.summary || {};
     const spec = detail.data.spec || r.spec;

@@ -1,11 +1,12 @@
-// Wires the panels together: role -> controls, websocket messages -> status and plots,
-// buttons and the Escape key -> REST commands.
+// Wires the panels together: role -> controls, websocket messages -> status, plots and the
+// queue, buttons and the Escape key -> REST commands.
 
-import { api } from "./api.js";
+import { api, fieldErrors } from "./api.js";
 import { Auth } from "./auth.js";
 import { SpecForm } from "./form.js";
 import { HistoryPanel } from "./history.js";
 import { LivePlots } from "./plots.js";
+import { QueuePanel, specSummary } from "./queue.js";
 import { RecipePicker } from "./recipes.js";
 import { StatusPanel } from "./status.js";
 import { LiveLink } from "./ws.js";
@@ -17,11 +18,19 @@ const status = new StatusPanel();
 const form = new SpecForm($("spec-fields"));
 const picker = new RecipePicker($("recipe-picker"), $("recipe-info"), form);
 const history = new HistoryPanel();
+const queue = new QueuePanel({ onOpenRun: openRun });
+const LABELS = ["operator", "sample_label", "specimen_label", "notes"];
+picker.onChoice = (choice) => {
+  const n = choice && choice.recipe ? (choice.recipe.conditions || []).length : 0;
+  $("queue-recipe-row").hidden = n < 2;
+  if (n >= 2) $("queue-recipe-button").textContent = `Queue whole recipe: all ${n} conditions of ${choice.recipe.name}`;
+};
 const plots = new LivePlots({ scope: $("plot-scope"), trends: $("plot-trends"), rate: $("plot-rate"), trendTitle: $("trend-title") });
 plots.onFrame = () => status.renderProgress();
 
 let loaded = false;
 let busy = false;
+let queueing = false; // an add to the queue is on its way
 let appliedRole;
 
 const link = new LiveLink({
@@ -30,11 +39,13 @@ const link = new LiveLink({
       case "hello":
         status.onHello(msg);
         plots.setRun(msg.run);
+        queue.refresh();
         if (msg.role && msg.role !== auth.role) auth.refresh();
         break;
       case "state":
         status.setState(msg.state, msg.run);
         plots.setRun(msg.run);
+        queue.refresh(); // a queued test started or ended
         if (TERMINAL.has(msg.state.state) && history.available !== false) history.refresh();
         break;
       case "page":
@@ -75,12 +86,15 @@ function updateControls() {
   const open = status.link.phase === "open";
   const state = status.stateName;
   const active = status.active;
-  const key = `${op}|${open}|${state}|${busy}`;
+  const key = `${op}|${open}|${state}|${busy}|${queueing}`;
   if (key === controlsKey) return; // called on every status change: touch the DOM only on a change
   controlsKey = key;
   for (const node of document.querySelectorAll(".op-control")) node.disabled = !op;
-  form.setDisabled(!op || active);
-  $("recipe-picker").disabled = !op || active;
+  // the form stays editable during a run: the next tests are prepared and queued meanwhile
+  form.setDisabled(!op);
+  $("recipe-picker").disabled = !op;
+  $("queue-add-button").disabled = !op || queueing;
+  $("queue-recipe-button").disabled = !op || queueing;
   $("start-button").disabled = !op || busy || !open || active || state === "tripped";
   // Stop and abort stay available whenever the state is unknown (link down): both are idempotent.
   $("stop-button").disabled = !op || !(active || !open);
@@ -128,6 +142,73 @@ async function start() {
   }
 }
 
+/** Queue `body` (one request or a list); 422 messages go on the form's fields. */
+async function enqueue(body, what) {
+  queueing = true;
+  updateControls();
+  try {
+    const res = await queue.add(body);
+    if (!res) return;
+    if (res.ok) {
+      const added = (res.data && res.data.added) || [];
+      const waiting = (res.data.items || []).filter((i) => ["queued", "awaiting_operator", "confirmed"].includes(i.status)).length;
+      say(`queued ${added.length === 1 ? specSummary(added[0].spec) : `${added.length} tests`} (${what}); ${waiting} waiting${res.data.paused ? ", queue paused" : ""}`, "ok");
+    } else {
+      say(`add to queue refused: ${res.message}`, "error");
+      if (res.status === 422) {
+        const errors = fieldErrors(res.data && res.data.detail, "spec").map((e) => ({ loc: e.path ? e.path.split(".") : [], msg: e.msg }));
+        form.showServerErrors(errors, res.message);
+      }
+    }
+  } finally {
+    queueing = false;
+    updateControls();
+  }
+}
+
+/** "Add to queue": the form's spec, checked like Start; nothing is sent when a field is wrong. */
+function addToQueue() {
+  if (!isOperator()) {
+    say("only the operator can do that", "error");
+    return;
+  }
+  if (queueing) return;
+  const spec = form.collect();
+  if (!spec) {
+    say("not queued: fix the highlighted fields", "error");
+    return;
+  }
+  enqueue({ spec }, "from the form");
+}
+
+/** Every condition of the picked recipe (condition "all"), with the form's labels. */
+function queueRecipe() {
+  if (!isOperator()) {
+    say("only the operator can do that", "error");
+    return;
+  }
+  const choice = picker.current;
+  if (queueing || !choice || !choice.recipe) return;
+  const labels = form.collectPaths(LABELS);
+  if (!labels) {
+    say("not queued: fix the highlighted fields", "error");
+    return;
+  }
+  const body = { recipe: choice.recipe.name, condition: "all" };
+  for (const [k, v] of Object.entries(labels)) if (v !== null && v !== "") body[k] = v;
+  enqueue(body, `whole recipe ${choice.recipe.name}`);
+}
+
+/** A run in the history tab's per-run view (from a queue item's run link, or #run=ID). */
+function openRun(id) {
+  if (!id) return;
+  showTab("history");
+  history.show(id).then(() => {
+    if (location.hash !== `#run=${encodeURIComponent(id)}`) window.history.replaceState(null, "", `#run=${encodeURIComponent(id)}`);
+  });
+  $("run-view").scrollIntoView({ block: "start" });
+}
+
 const stop = () => (isOperator() ? command("stop", api.stop) : null);
 const abort = () => (isOperator() ? command("abort", api.abort) : null);
 const acknowledge = () => (isOperator() ? command("acknowledge", api.acknowledge) : null);
@@ -136,6 +217,11 @@ $("start-button").addEventListener("click", start);
 $("stop-button").addEventListener("click", stop);
 $("abort-button").addEventListener("click", abort);
 $("ack-button").addEventListener("click", acknowledge);
+$("queue-add-button").addEventListener("click", addToQueue);
+$("run-view-close").addEventListener("click", () => {
+  if (location.hash.startsWith("#run=")) window.history.replaceState(null, "", location.pathname + location.search);
+});
+$("queue-recipe-button").addEventListener("click", queueRecipe);
 $("spec-form").addEventListener("submit", (ev) => {
   ev.preventDefault();
   start();
@@ -170,14 +256,19 @@ async function loadData() {
   form.build(schema.data);
   await picker.load();
   history.refresh();
+  const m = /^#run=(.+)$/.exec(location.hash);
+  if (m) openRun(decodeURIComponent(m[1]));
   return true;
 }
 
 async function onRole(role) {
   if (role === appliedRole) return;
   appliedRole = role;
+  queue.setOperator(role === "operator");
+  history.setOperator(role === "operator");
   if (role === "none" && auth.enabled) {
     link.stop();
+    queue.stop();
     status.notice("Log in with the viewer or operator token (or open the URL the server printed).", "warn");
     updateControls();
     return;
@@ -185,6 +276,7 @@ async function onRole(role) {
   status.hideNotice();
   if (!loaded) loaded = await loadData();
   link.restart();
+  queue.start();
   updateControls();
 }
 
@@ -192,7 +284,7 @@ async function boot() {
   if (!window.Plotly) status.notice("plotly.js did not load (/static/plotly.min.js): no plots.", "warn");
   const role = await auth.refresh();
   await onRole(role);
-  window.__dashboard = { status, plots, link, auth, history, form };
+  window.__dashboard = { status, plots, link, auth, history, form, queue };
 }
 
 boot();

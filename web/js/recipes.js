@@ -13,6 +13,8 @@ export class RecipePicker {
     this.info = info;
     this.form = form;
     this.choices = new Map(); // option value -> {spec, recipe?, condition?}
+    this.current = null; // the choice applied last
+    this.onChoice = null; // onChoice(choice | null) after a choice is applied
     select.addEventListener("change", () => this.apply(select.value));
   }
 
@@ -47,7 +49,9 @@ export class RecipePicker {
   }
 
   apply(key) {
-    const choice = this.choices.get(key);
+    const choice = this.choices.get(key) || null;
+    this.current = choice;
+    if (this.onChoice) this.onChoice(choice);
     this.info.replaceChildren();
     this.info.hidden = !choice;
     if (!choice) {
