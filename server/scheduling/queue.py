@@ -43,6 +43,8 @@ class QueueItem(BaseModel):
     created_by: str | None = None
     confirmed_by: str | None = None
     note: str | None = None
+    started_at: float | None = None  # unix s
+    finished_at: float | None = None  # unix s
 
 
 class QueueStore(Protocol):
@@ -178,6 +180,7 @@ class Queue:
                     return
                 item.status = "done"
                 item.outcome = run.state.value if run and run.run_id == item.run_id else state
+                item.finished_at = time.time()
                 self.store.save(item)
                 self.current = None
             if self.paused or state in (RunState.STARTING, RunState.RUNNING, RunState.TRIPPED):
@@ -208,6 +211,7 @@ class Queue:
                 self.store.save(head)
                 return
             head.status = "running"
+            head.started_at = time.time()
             head.run_id = (snap.get("run") or {}).get("run_id")
             self.store.save(head)
             self.current = head.id
@@ -220,10 +224,18 @@ class Queue:
                 log.exception("queue step failed")
             await asyncio.sleep(every_s)
 
-    def snapshot(self) -> dict[str, Any]:
+    def snapshot(self, finished: int = 50) -> dict[str, Any]:
+        """Running and waiting items in queue order, then the ``finished`` most recently
+        finished ones in the order they finished (the list stays bounded)."""
+        items = self.listing()
+        open_items = [i for i in items if i.status in (*WAITING, "running")]
+        ended = [i for i in items if i.status not in (*WAITING, "running")]
+        ended.sort(key=lambda i: (i.finished_at or i.started_at or i.created_at, i.position))
+        kept = ended[len(ended) - finished :] if finished else []
         return {
             "paused": self.paused,
             "auto_confirm": self.auto_confirm,
             "current": self.current,
-            "items": [i.model_dump(mode="json") for i in self.listing()],
+            "finished_total": len(ended),
+            "items": [i.model_dump(mode="json") for i in open_items + kept],
         }

@@ -134,10 +134,17 @@ def _v2_queue_and_results(conn: Connection) -> None:
     conn.exec_driver_sql("ALTER TABLE runs ADD COLUMN conformance_json TEXT")
 
 
+def _v3_queue_times(conn: Connection) -> None:
+    """Version 3: when each queue item started and finished (unix s)."""
+    conn.exec_driver_sql("ALTER TABLE queue_items ADD COLUMN started_at FLOAT")
+    conn.exec_driver_sql("ALTER TABLE queue_items ADD COLUMN finished_at FLOAT")
+
+
 #: Every migration, in order. Append only.
 MIGRATIONS: tuple[Migration, ...] = (
     Migration(1, "runs, cycles, events", _v1_initial),
     Migration(2, "queue, kv, run result and conformance", _v2_queue_and_results),
+    Migration(3, "queue item start and finish times", _v3_queue_times),
 )
 
 

@@ -37,6 +37,8 @@ class SqlQueueStore:
                 created_by=r.created_by,
                 confirmed_by=r.confirmed_by,
                 note=r.note,
+                started_at=r.started_at,
+                finished_at=r.finished_at,
             )
             for r in rows
         ]
@@ -54,6 +56,8 @@ class SqlQueueStore:
             "created_by": item.created_by,
             "confirmed_by": item.confirmed_by,
             "note": item.note,
+            "started_at": item.started_at,
+            "finished_at": item.finished_at,
         }
         with self.engine.begin() as conn:
             done = conn.execute(update(q).where(q.c.id == item.id).values(**values)).rowcount

@@ -93,6 +93,8 @@ queue_items = Table(
     Column("created_by", String(200)),
     Column("confirmed_by", String(200)),
     Column("note", Text),
+    Column("started_at", Float),  # unix s, v3
+    Column("finished_at", Float),  # unix s, v3
 )
 
 kv = Table(

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Annotated, Any
 
-from fastapi import APIRouter, FastAPI, HTTPException, Request, status
+from fastapi import APIRouter, FastAPI, HTTPException, Query, Request, status
 from pydantic import BaseModel, Field, ValidationError
 
 from server.api.deps import Operator, StateDep, Viewer
@@ -27,9 +27,11 @@ class Reorder(BaseModel):
     ids: list[str] = Field(min_length=0, max_length=10000)
 
 
-@router.get("", summary="The queue: items in order, paused flag")
-async def get_queue(st: StateDep, _: Viewer) -> dict[str, Any]:
-    return _queue(st).snapshot()
+@router.get("", summary="The queue: items in order (and the newest finished ones), paused flag")
+async def get_queue(
+    st: StateDep, _: Viewer, finished: Annotated[int, Query(ge=0, le=10000)] = 50
+) -> dict[str, Any]:
+    return _queue(st).snapshot(finished=finished)
 
 
 @router.post("", summary="Queue one test or a batch (a list); each a spec or a recipe")
