@@ -63,7 +63,13 @@ def make_rig(settings: Settings) -> Rig:
 
     if not settings.port_url:
         raise ValueError("the serial rig needs --port-url (device path, pty or socket:// URL)")
-    return SerialDspRig(settings.port_url, rig_id=settings.rig_id)
+    return SerialDspRig(
+        settings.port_url,
+        rig_id=settings.rig_id,
+        baudrate=settings.serial_baud,
+        decimation=settings.serial_decimation,
+        heartbeat_timeout_ms=settings.dsp_heartbeat_timeout_ms,
+    )
 
 
 def create_app(

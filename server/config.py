@@ -30,6 +30,13 @@ class Settings(BaseSettings):
     allowed_origins: list[str] = Field(default_factory=list)
     port_url: str | None = Field(None, description="serial rig: device, pty or socket:// URL")
     bus_voltage_v: float = Field(42.0, gt=0, le=100)
+    serial_baud: int = Field(3_000_000, ge=9600, le=12_000_000, description="serial rig, baud")
+    serial_decimation: int = Field(
+        1, ge=1, le=100, description="serial rig: DSP sends every N-th sample (slow lines)"
+    )
+    dsp_heartbeat_timeout_ms: int = Field(
+        500, ge=20, le=10_000, description="DSP ramps the coil down after this host silence, ms"
+    )
     database_url: str | None = Field(None, description="SQLAlchemy URL; default SQLite in data_dir")
     sim_auto_confirm: bool = True
     min_free_mb: float = Field(

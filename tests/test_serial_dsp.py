@@ -211,6 +211,25 @@ def test_driver_dac_reaches_target_and_equals_the_simulated_rig(shared_emu: Emul
     assert diff.max() < 0.1e-6
 
 
+def test_decimated_link_for_a_slower_line(shared_emu: Emulator) -> None:
+    """Decimation 4 (what 921600 baud needs): every 4th sample arrives, on its true time."""
+    rig = SerialDspRig(shared_emu.path, rig_id="dsp-test", decimation=4)
+    rig.connect()
+    try:
+        rig.configure(DAC_CONFIG)
+        rig.start()
+        blocks = collect(rig, 0.5)  # counts samples: 5000 decimated samples = 2 s of test
+        rig.stop()
+    finally:
+        rig.close()
+    t = column(blocks, "t_s")
+    assert t.size >= 5_000
+    assert t[-1] - t[0] == pytest.approx((t.size - 1) * 4e-4, abs=1e-6)
+    np.testing.assert_allclose(np.diff(t), 4e-4, rtol=0, atol=1e-9)
+    late = column(blocks, "amplitude_m")[-1250:]
+    assert np.all(np.abs(late / 200e-6 - 1.0) < 0.01)
+
+
 def test_nack_names_the_error_and_nothing_starts(shared_emu: Emulator) -> None:
     rig = SerialDspRig(shared_emu.path)
     rig.connect()
