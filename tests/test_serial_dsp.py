@@ -591,3 +591,18 @@ def test_host_killed_mid_run_the_dsp_stops_driving(
     assert 500 < silent_ms < 600  # the watchdog's 500 ms plus the emulator's loop latency
     assert at - t_kill < 1.5
     assert emu.proc.poll() is None  # the DSP is still up, waiting for a host
+
+
+def test_emulator_records_rejected_frames_for_their_nack() -> None:
+    from server.devices.dsp_emulator import _HostDecoder
+    from server.devices.dsp_protocol import ErrorCode, Start, cobs_decode, cobs_encode, encode_frame
+
+    dec = _HostDecoder()
+    good = encode_frame(Start(), 7)
+    raw = bytearray(cobs_decode(good[:-1]))
+    raw[-1] ^= 0x5A  # break the CRC, keep the header readable
+    bad = cobs_encode(bytes(raw)) + b"\x00"
+    out = dec.feed(bad + encode_frame(Start(), 8))
+    assert [seq for seq, _ in out] == [8]
+    assert [(seq, err.code) for seq, _t, err in dec.rejected] == [(7, ErrorCode.BAD_CRC)]
+    assert dec.crc_errors == 1

@@ -276,13 +276,7 @@ class _HostDecoder(FrameDecoder):
         super().__init__()
         self.rejected: list[tuple[int, int, ProtocolError]] = []
 
-    def _end_frame(self, out: list[tuple[int, Message]]) -> None:
-        frame = b"" if self._overflow else bytes(self._buf)
-        before = self.errors
-        super()._end_frame(out)
-        err = self.last_error
-        if not frame or self.errors == before or err is None:
-            return
+    def on_rejected(self, frame: bytes, err: ProtocolError) -> None:
         if err.code == ErrorCode.BAD_FRAMING:
             return
         try:

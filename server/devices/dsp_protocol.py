@@ -1021,6 +1021,11 @@ class FrameDecoder:
             return
         self._buf += part
 
+    def on_rejected(self, frame: bytes, error: ProtocolError) -> None:
+        """Called with the COBS-encoded bytes of each delimited frame ``decode_frame``
+        rejected (after the counters are updated). Does nothing; a DSP side overrides it to
+        NACK the frame."""
+
     def _end_frame(self, out: list[tuple[int, Message]]) -> None:
         if self._overflow:
             self._overflow = False
@@ -1043,6 +1048,7 @@ class FrameDecoder:
                 self.value_errors += 1
             else:
                 self.framing_errors += 1
+            self.on_rejected(frame, exc)
             return
         self.frames_ok += 1
         if self._garbage:
