@@ -24,7 +24,6 @@ Needs Debian's chromium (/usr/bin/chromium) and the playwright Python package (n
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import tempfile
 import time
@@ -32,19 +31,8 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from tests.conftest import start_server
+from tests.conftest import CHROMIUM, CHROMIUM_FLAGS, start_server
 
-CHROMIUM = os.environ.get("HFRR_CHROMIUM", "/usr/bin/chromium")
-CHROMIUM_FLAGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
 LONGTASK_OBSERVER = """
 window.__longtasks = {count: 0, total_ms: 0, max_ms: 0};
 try {

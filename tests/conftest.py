@@ -17,6 +17,19 @@ from typing import Any
 import httpx
 import pytest
 
+#: Debian's Chromium and the flags it needs here (headless, root, closed network).
+CHROMIUM = os.environ.get("HFRR_CHROMIUM", "/usr/bin/chromium")
+CHROMIUM_FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+
 
 def free_port() -> int:
     with socket.socket() as s:

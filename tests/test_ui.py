@@ -25,19 +25,8 @@ from urllib.parse import urlsplit
 import httpx
 import pytest
 
-from tests.conftest import Server, start_server, wait_for
+from tests.conftest import CHROMIUM, CHROMIUM_FLAGS, Server, start_server, wait_for
 
-CHROMIUM = os.environ.get("HFRR_CHROMIUM", "/usr/bin/chromium")
-CHROMIUM_FLAGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
 LOCAL_HOSTS = {"127.0.0.1", "localhost", "[::1]", "::1"}
 DAC = {"controller": "dac", "frequency_hz": 50, "amplitude_um": 200}
 UNSTABLE_PR = {
