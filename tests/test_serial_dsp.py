@@ -437,6 +437,20 @@ def start_run(s: Server, spec: dict[str, Any]) -> str:
     return run_id
 
 
+def start_on_lossy_link(s: Server, spec: dict[str, Any], attempts: int = 4) -> str:
+    """Start as an operator would on a lossy line: at 1 % byte corruption an ACK (19 bytes)
+    is lost with p = 0.17, so all of the driver's CONFIGURE attempts fail now and then; the
+    server then refuses the start (503, nothing driven) and the operator presses Start again."""
+    with s.op() as c:
+        for _ in range(attempts):
+            r = c.post("/api/rig/start", json=spec)
+            if not (r.status_code == 503 and "no ACK" in r.text):
+                break
+    assert r.status_code == 200, r.text
+    run_id: str = r.json()["run"]["run_id"]
+    return run_id
+
+
 def run_log(s: Server, run_id: str) -> tuple[dict[str, Any], str] | None:
     """(run record, samples CSV) from the run-log API, or None if the API is not there."""
     with s.op() as c:
@@ -546,7 +560,7 @@ def test_end_to_end_one_percent_corruption_trips_by_policy(
     try:
         trip: dict[str, Any] | None = None
         with ws_connect(srv) as ws:
-            start_run(srv, {**DAC_SPEC, "duration_s": 20.0})
+            start_on_lossy_link(srv, {**DAC_SPEC, "duration_s": 20.0})
             t_start = time.monotonic()
             with contextlib.suppress(AssertionError, TimeoutError):
                 trip = until(ws, lambda m: m["type"] == "trip", timeout=6.0)
