@@ -23,6 +23,7 @@ from server.model.states import RunState
 from server.model.summary import RunSummary
 from server.storage.db import RunDatabase, default_url
 from server.storage.export import (
+    SampleWindow,
     iter_cycles_csv,
     iter_samples_csv,
     iter_slow_csv,
@@ -155,7 +156,7 @@ def test_csvs_carry_the_new_columns_at_the_end_and_the_summary(rec: StorageRecor
     assert head["summary.heating_time_s"] == "1"
     assert head["summary.simulated_mwsd_um"] == "not measured"
     assert head["motion_started_at_rig_s"] == "1"
-    window, _ = _csv(iter_samples_csv(row, rec.data_dir, start_s=-0.5, end_s=0.0))
+    window, _ = _csv(iter_samples_csv(row, rec.data_dir, SampleWindow(start_s=-0.5, end_s=0.0)))
     assert len(window) == 5_000 and window["t_s"].max() < 0
 
     cycles, head = _csv(iter_cycles_csv(rec.db, row))
@@ -263,7 +264,7 @@ def test_sigkill_while_recording_keeps_the_slow_series_readable(tmp_path: Path) 
         assert summary.ambient_temperature_c_start == pytest.approx(22.0)
         df, _ = _csv(iter_slow_csv(row, data))
         assert len(df) == n and df["t_s"].iloc[0] == -2.0
-        samples, _ = _csv(iter_samples_csv(row, data, decimate=1000))
+        samples, _ = _csv(iter_samples_csv(row, data, SampleWindow(decimate=1000)))
         assert samples["contact_potential_v"].notna().all()
     finally:
         rec.close()

@@ -12,23 +12,17 @@ from typing import Any
 import pandas as pd
 import pytest
 
-from server.storage.export import iter_cycles_csv, iter_samples_csv
+from server.storage.export import SampleWindow, iter_cycles_csv, iter_samples_csv
 from server.storage.rawfile import RawReader
 from server.storage.recorder import StorageRecorder
 from server.storage.retention import RetentionPolicy, RetentionTask
 from tests.conftest import start_server, wait_for
-from tests.test_storage import _run, _service
+from tests.test_storage import _recorded_run
 
 
 def _recorded(tmp_path: Path, duration_s: float = 1.0) -> tuple[StorageRecorder, str]:
     rec = StorageRecorder(tmp_path / "d", rig_id="sim-1")
-    svc = _service(rec)
-    try:
-        run_id = _run(svc, duration_s=duration_s)
-    finally:
-        svc.shutdown()
-    rec.flush()
-    return rec, run_id
+    return rec, _recorded_run(rec, duration_s=duration_s)
 
 
 def _age(rec: StorageRecorder, run_id: str, days: float) -> None:
@@ -73,7 +67,7 @@ def test_decimate_keeps_every_nth_sample_and_everything_else(tmp_path: Path) -> 
         pd.testing.assert_frame_equal(
             dec.reset_index(drop=True), full.iloc[::10].reset_index(drop=True), check_exact=False
         )
-        _, every2 = _csv(iter_samples_csv(row, rec.data_dir, decimate=2))
+        _, every2 = _csv(iter_samples_csv(row, rec.data_dir, SampleWindow(decimate=2)))
         assert len(every2) == 500 and every2["t_s"].iloc[1] == pytest.approx(0.002)
         # cycles, summary, events and the run row stay
         pd.testing.assert_frame_equal(_csv(iter_cycles_csv(rec.db, row))[1], cycles_before)

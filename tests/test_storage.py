@@ -358,6 +358,17 @@ def _run(svc: RigService, **spec: Any) -> str:
     return run_id
 
 
+def _recorded_run(rec: StorageRecorder, **spec: Any) -> str:
+    """One run of ``spec`` on a fresh simulated service, its rows written out; its id."""
+    svc = _service(rec)
+    try:
+        run_id = _run(svc, **spec)
+    finally:
+        svc.shutdown()
+    rec.flush()
+    return run_id
+
+
 @pytest.fixture
 def recorder(tmp_path: Path, db_url: str) -> Any:
     rec = StorageRecorder(tmp_path / "data", db_url, rig_id="sim-1")
@@ -412,12 +423,7 @@ def test_recorder_end_to_end(recorder: StorageRecorder) -> None:
 
 
 def test_recorder_samples_csv_of_a_recorded_run(recorder: StorageRecorder) -> None:
-    svc = _service(recorder)
-    try:
-        run_id = _run(svc, duration_s=1.0)
-    finally:
-        svc.shutdown()
-    recorder.flush()
+    run_id = _recorded_run(recorder, duration_s=1.0)
     row = get_row(recorder.db, run_id)
     body = b"".join(iter_samples_csv(row, recorder.data_dir, rows_per_chunk=3000))
     df = pd.read_csv(io.BytesIO(body), comment="#")
@@ -498,11 +504,9 @@ def test_storage_error_marks_the_run_and_blocks_the_next_start(
 
 def test_writer_backlog_drops_are_recorded(tmp_path: Path) -> None:
     rec = StorageRecorder(tmp_path / "d", rig_id="sim-1", max_backlog_rows=100)
-    svc = _service(rec)
     try:
-        run_id = _run(svc, duration_s=1.0)
+        run_id = _recorded_run(rec, duration_s=1.0)
     finally:
-        svc.shutdown()
         rec.close()
     db = RunDatabase(default_url(tmp_path / "d"))
     row = get_row(db, run_id)

@@ -255,40 +255,48 @@ def open_raw(row: Row[Any], data_dir: Path) -> RawReader | None:
         return None
 
 
+@dataclass(frozen=True)
+class SampleWindow:
+    """Which samples an export holds: every ``decimate``-th (by sample index since the run's
+    first sample) with ``start_s <= t_s < end_s`` (s; None: no bound)."""
+
+    decimate: int = 1
+    start_s: float | None = None
+    end_s: float | None = None
+
+    @property
+    def suffix(self) -> str:
+        """The file name's mark of a decimated download."""
+        return f"-every{self.decimate}" if self.decimate > 1 else ""
+
+
+#: Every sample of the run.
+WHOLE_RUN = SampleWindow()
+
+
 def iter_samples_csv(
     row: Row[Any],
     data_dir: Path,
+    window: SampleWindow = WHOLE_RUN,
     *,
-    decimate: int = 1,
-    start_s: float | None = None,
-    end_s: float | None = None,
     live: bool = False,
     rows_per_chunk: int = ROWS_PER_CHUNK,
 ) -> Iterator[bytes]:
     """The samples CSV of a run, in pieces of about ``rows_per_chunk`` rows.
 
     ``t_s`` counts from motion start (heating before it: negative), or from the first
-    sample when the motion never started. ``decimate`` keeps every N-th sample (by sample
-    index since the run's first sample); ``start_s``/``end_s`` keep ``start_s <= t_s <
-    end_s``. A run still being written is exported up to its last complete chunk on disk.
+    sample when the motion never started; ``window`` says which samples. A run still being
+    written is exported up to its last complete chunk on disk.
     The next pieces are made in a thread while the caller sends the current one
     (:func:`server.storage.prefetch.prefetched`).
     """
-    return prefetched(
-        lambda: _samples_csv(row, data_dir, decimate, start_s, end_s, live, rows_per_chunk)
-    )
+    return prefetched(lambda: _samples_csv(row, data_dir, window, live, rows_per_chunk))
 
 
 def _samples_csv(
-    row: Row[Any],
-    data_dir: Path,
-    decimate: int,
-    start_s: float | None,
-    end_s: float | None,
-    live: bool,
-    rows_per_chunk: int,
+    row: Row[Any], data_dir: Path, window: SampleWindow, live: bool, rows_per_chunk: int
 ) -> Iterator[bytes]:
-    with SampleExport(row, data_dir, decimate=decimate, start_s=start_s, end_s=end_s) as ex:
+    with SampleExport(row, data_dir, window) as ex:
         names = [c.name for c in ex.columns]
         head = _header(row, "raw samples", ex.items(live)) + csv_line(names)
         yield head.encode()
@@ -304,19 +312,9 @@ class SampleExport:
     decimation. Use as a context manager (it holds the raw file open).
     """
 
-    def __init__(
-        self,
-        row: Row[Any],
-        data_dir: Path,
-        *,
-        decimate: int = 1,
-        start_s: float | None = None,
-        end_s: float | None = None,
-    ) -> None:
+    def __init__(self, row: Row[Any], data_dir: Path, window: SampleWindow = WHOLE_RUN) -> None:
         self.row = row
-        self.decimate = decimate
-        self.start_s = start_s
-        self.end_s = end_s
+        self.window = window
         self.reader = open_raw(row, data_dir)
         if self.reader is None:
             stored = [RawColumn(c, "<f8", unit_of(c)) for c in SAMPLE_COLUMNS]
@@ -338,10 +336,10 @@ class SampleExport:
         units = "; ".join(
             f"{c.name} [{c.unit or '1'}] {describe(c.name)}".rstrip() for c in self.columns
         )
-        start, end = self.start_s, self.end_s
+        start, end, decimate = self.window.start_s, self.window.end_s, self.window.decimate
         items = [
             ("sample_rate_hz", f"{self.rate_hz:g}"),
-            ("decimate", f"{self.decimate} (every {self.decimate}-th sample)"),
+            ("decimate", f"{decimate} (every {decimate}-th sample)"),
             (
                 "window_s",
                 f"{start if start is not None else 0} to "
@@ -374,7 +372,7 @@ class SampleExport:
         chunks = reader.chunks()
         if not chunks:
             return
-        start_s, end_s, decimate = self.start_s, self.end_s, self.decimate
+        start_s, end_s, decimate = self.window.start_s, self.window.end_s, self.window.decimate
         t0 = run_origin(self.row, chunks[0].t_first_s)
         base = chunks[0].first_index
         eps = 0.25 / self.rate_hz

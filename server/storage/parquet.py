@@ -23,7 +23,14 @@ import pyarrow.parquet as pq
 from sqlalchemy.engine import Row
 
 from server.storage.db import RunDatabase
-from server.storage.export import CYCLE_COLUMNS, SampleExport, describe, header_items
+from server.storage.export import (
+    CYCLE_COLUMNS,
+    WHOLE_RUN,
+    SampleExport,
+    SampleWindow,
+    describe,
+    header_items,
+)
 
 #: Rows per row group: ~8 MB of float64 columns before compression.
 ROWS_PER_GROUP = 131_072
@@ -96,15 +103,13 @@ def _stream(
 def iter_samples_parquet(
     row: Row[Any],
     data_dir: Path,
+    window: SampleWindow = WHOLE_RUN,
     *,
-    decimate: int = 1,
-    start_s: float | None = None,
-    end_s: float | None = None,
     live: bool = False,
     rows_per_group: int = ROWS_PER_GROUP,
 ) -> Iterator[bytes]:
-    """The samples of a run as a Parquet file, in pieces (one row group each)."""
-    with SampleExport(row, data_dir, decimate=decimate, start_s=start_s, end_s=end_s) as ex:
+    """The samples of a run in ``window`` as a Parquet file, in pieces (one row group each)."""
+    with SampleExport(row, data_dir, window) as ex:
         fields = [_field(c.name, pa.float64(), c.unit, describe(c.name)) for c in ex.columns]
         meta = _metadata(header_items(row, "raw samples", ex.items(live)))
         schema = pa.schema(fields, metadata=meta)

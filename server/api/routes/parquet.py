@@ -7,11 +7,12 @@ and database work runs in the threadpool.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Any
 
 from fastapi import APIRouter
 from fastapi.responses import StreamingResponse
+from fastapi.types import DecoratedCallable
 
 from server.api.deps import RunLogDep, Viewer
 from server.api.routes.runs import SampleWindowDep, _row
@@ -27,6 +28,13 @@ PARQUET_RESPONSE: dict[int | str, dict[str, Any]] = {
 }
 
 
+def parquet_download(path: str, summary: str) -> Callable[[DecoratedCallable], DecoratedCallable]:
+    """A GET route that streams a Parquet file, declared with its media type in OpenAPI."""
+    return router.get(
+        path, summary=summary, response_class=StreamingResponse, responses=PARQUET_RESPONSE
+    )
+
+
 def _response(body: Iterator[bytes], filename: str) -> StreamingResponse:
     return StreamingResponse(
         body,
@@ -35,35 +43,18 @@ def _response(body: Iterator[bytes], filename: str) -> StreamingResponse:
     )
 
 
-@router.get(
-    "/{run_id}/samples.parquet",
-    summary="Raw 10 kHz samples as Parquet (streamed)",
-    response_class=StreamingResponse,
-    responses=PARQUET_RESPONSE,
-)
+@parquet_download("/{run_id}/samples.parquet", "Raw 10 kHz samples as Parquet (streamed)")
 def samples_parquet(
     run_id: str, rec: RunLogDep, _: Viewer, win: SampleWindowDep
 ) -> StreamingResponse:
     row = _row(rec, run_id)
     from server.storage.parquet import iter_samples_parquet  # pyarrow: on first use only
 
-    body = iter_samples_parquet(
-        row,
-        rec.data_dir,
-        decimate=win.decimate,
-        start_s=win.start_s,
-        end_s=win.end_s,
-        live=rec.is_recording(run_id),
-    )
+    body = iter_samples_parquet(row, rec.data_dir, win, live=rec.is_recording(run_id))
     return _response(body, f"{run_id}-samples{win.suffix}.parquet")
 
 
-@router.get(
-    "/{run_id}/cycles.parquet",
-    summary="Per-cycle metrics as Parquet",
-    response_class=StreamingResponse,
-    responses=PARQUET_RESPONSE,
-)
+@parquet_download("/{run_id}/cycles.parquet", "Per-cycle metrics as Parquet")
 def cycles_parquet(run_id: str, rec: RunLogDep, _: Viewer) -> StreamingResponse:
     row = _row(rec, run_id)
     from server.storage.parquet import iter_cycles_parquet

@@ -9,12 +9,13 @@ from __future__ import annotations
 
 import concurrent.futures
 import math
-from dataclasses import dataclass
+from collections.abc import Callable
 from datetime import UTC, date, datetime, timedelta
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, HTTPException, Query, status
 from fastapi.responses import StreamingResponse
+from fastapi.types import DecoratedCallable
 from sqlalchemy.engine import Row
 
 from server.api.deps import RunLogDep, ServiceDep, Viewer, Who
@@ -22,6 +23,7 @@ from server.model.runlog import CycleColumns, Deleted, RunDescription, RunDetail
 from server.model.states import ACTIVE, RunState
 from server.storage.db import RunFilter
 from server.storage.export import (
+    SampleWindow,
     cycles_columns,
     describe_run,
     describe_run_detail,
@@ -41,20 +43,6 @@ CSV_RESPONSE: dict[int | str, dict[str, Any]] = {
 }
 
 
-@dataclass(frozen=True)
-class SampleWindow:
-    """Which samples a download holds: every ``decimate``-th in [start_s, end_s), s."""
-
-    decimate: int
-    start_s: float | None
-    end_s: float | None
-
-    @property
-    def suffix(self) -> str:
-        """The file name's mark of a decimated download."""
-        return f"-every{self.decimate}" if self.decimate > 1 else ""
-
-
 def sample_window(
     decimate: Annotated[int, Query(ge=1, le=10_000_000, description="keep every N-th sample")] = 1,
     start_s: Annotated[
@@ -72,6 +60,17 @@ def sample_window(
 
 
 SampleWindowDep = Annotated[SampleWindow, Depends(sample_window)]
+#: The plots' columnar JSON: at most this many points (every k-th kept, ``stride`` = k).
+MaxPoints = Annotated[
+    int | None, Query(ge=2, le=1_000_000, description="at most this many points (every k-th)")
+]
+
+
+def csv_download(path: str, summary: str) -> Callable[[DecoratedCallable], DecoratedCallable]:
+    """A GET route that streams a CSV file, declared with its media type in OpenAPI."""
+    return router.get(
+        path, summary=summary, response_class=StreamingResponse, responses=CSV_RESPONSE
+    )
 
 
 def _parse_when(text: str | None, name: str, *, end: bool) -> float | None:
@@ -179,12 +178,7 @@ def _csv_response(body: Any, filename: str) -> StreamingResponse:
     )
 
 
-@router.get(
-    "/{run_id}/cycles.csv",
-    summary="Per-cycle metrics as CSV",
-    response_class=StreamingResponse,
-    responses=CSV_RESPONSE,
-)
+@csv_download("/{run_id}/cycles.csv", "Per-cycle metrics as CSV")
 def cycles_csv(run_id: str, rec: RunLogDep, _: Viewer) -> StreamingResponse:
     row = _row(rec, run_id)
     body = iter_cycles_csv(rec.db, row, live=rec.is_recording(run_id))
@@ -196,38 +190,20 @@ def cycles_json(
     run_id: str,
     rec: RunLogDep,
     _: Viewer,
-    max_points: Annotated[
-        int | None, Query(ge=2, le=1_000_000, description="keep every k-th cycle")
-    ] = None,
+    max_points: MaxPoints = None,
 ) -> CycleColumns:
     _row(rec, run_id)
     return cycles_columns(rec.db, run_id, max_points)
 
 
-@router.get(
-    "/{run_id}/samples.csv",
-    summary="Raw 10 kHz samples as CSV (streamed)",
-    response_class=StreamingResponse,
-    responses=CSV_RESPONSE,
-)
+@csv_download("/{run_id}/samples.csv", "Raw 10 kHz samples as CSV (streamed)")
 def samples_csv(run_id: str, rec: RunLogDep, _: Viewer, win: SampleWindowDep) -> StreamingResponse:
-    row = _row(rec, run_id)
-    body = iter_samples_csv(
-        row,
-        rec.data_dir,
-        decimate=win.decimate,
-        start_s=win.start_s,
-        end_s=win.end_s,
-        live=rec.is_recording(run_id),
-    )
+    body = iter_samples_csv(_row(rec, run_id), rec.data_dir, win, live=rec.is_recording(run_id))
     return _csv_response(body, f"{run_id}-samples{win.suffix}.csv")
 
 
-@router.get(
-    "/{run_id}/slow.csv",
-    summary="Slow channels (bath and air temperature, RH, heater duty; 10 Hz) as CSV",
-    response_class=StreamingResponse,
-    responses=CSV_RESPONSE,
+@csv_download(
+    "/{run_id}/slow.csv", "Slow channels (bath and air temperature, RH, heater duty; 10 Hz) as CSV"
 )
 def slow_csv(run_id: str, rec: RunLogDep, _: Viewer) -> StreamingResponse:
     row = _row(rec, run_id)
@@ -240,9 +216,7 @@ def slow_json(
     run_id: str,
     rec: RunLogDep,
     _: Viewer,
-    max_points: Annotated[
-        int | None, Query(ge=2, le=1_000_000, description="keep every k-th row")
-    ] = None,
+    max_points: MaxPoints = None,
 ) -> CycleColumns:
     return slow_columns_json(_row(rec, run_id), rec.data_dir, max_points)
 
