@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import os
 import secrets
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntEnum
 from pathlib import Path
@@ -100,17 +101,22 @@ class Authenticator:
         self.users = users
         self.enabled = enabled
 
-    def from_token(self, token: str | None) -> Principal:
+    def _resolve(
+        self,
+        credential: str | None,
+        lookup: Callable[[UserStore, str], Principal | None],
+        unknown: str,
+    ) -> Principal:
+        """Everyone is operator with auth off; no credential (or no store) is anonymous;
+        else ``lookup`` in the store decides (None: Role.NONE named ``unknown``)."""
         if not self.enabled:
             return Principal(Role.OPERATOR, "no-auth")
-        if not token or self.users is None:
+        if not credential or self.users is None:
             return Principal(Role.NONE, "anonymous")
-        user = self.users.by_secret(token)
-        if user is None:
-            return Principal(Role.NONE, "bad-token")
-        return Principal(
-            _ROLES[user.role], display_name(user.name), user=user.name, credential=digest(token)
-        )
+        return lookup(self.users, credential) or Principal(Role.NONE, unknown)
+
+    def from_token(self, token: str | None) -> Principal:
+        return self._resolve(token, _token_principal, "bad-token")
 
     def open_session(self, p: Principal) -> str:
         """A new server-side session for a logged-in user; returns the cookie value."""
@@ -125,21 +131,7 @@ class Authenticator:
             self.users.end_session(value, "logout")
 
     def from_cookie(self, value: str | None) -> Principal:
-        if not self.enabled:
-            return Principal(Role.OPERATOR, "no-auth")
-        if not value or self.users is None:
-            return Principal(Role.NONE, "anonymous")
-        session = self.users.session(value)
-        if session is None:
-            return Principal(Role.NONE, "bad-cookie")
-        name = session.user.name
-        return Principal(
-            _ROLES[session.user.role],
-            display_name(name),
-            user=name,
-            cookie=True,
-            credential=digest(value),
-        )
+        return self._resolve(value, _cookie_principal, "bad-cookie")
 
     def still_valid(self, p: Principal) -> bool:
         """Whether the credential ``p`` was resolved from still works (websocket re-checks)."""
@@ -151,6 +143,29 @@ class Authenticator:
 
 
 _ROLES = {UserRole.OPERATOR: Role.OPERATOR, UserRole.VIEWER: Role.VIEWER}
+
+
+def _token_principal(users: UserStore, token: str) -> Principal | None:
+    user = users.by_secret(token)
+    if user is None:
+        return None
+    return Principal(
+        _ROLES[user.role], display_name(user.name), user=user.name, credential=digest(token)
+    )
+
+
+def _cookie_principal(users: UserStore, value: str) -> Principal | None:
+    session = users.session(value)
+    if session is None:
+        return None
+    name = session.user.name
+    return Principal(
+        _ROLES[session.user.role],
+        display_name(name),
+        user=name,
+        cookie=True,
+        credential=digest(value),
+    )
 
 
 def ensure_legacy_users(users: UserStore, tokens: Tokens, rig_id: str = "") -> None:

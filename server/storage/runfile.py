@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -194,8 +195,9 @@ class OpenRun:
         self.dirty = True
 
     @property
-    def writers(self) -> tuple[RawWriter | None, ...]:
-        return (self.raw, self.slow, self.cyc)
+    def writers(self) -> list[RawWriter]:
+        """The run's open files (samples, slow channels, cycles)."""
+        return [w for w in (self.raw, self.slow, self.cyc) if w is not None]
 
     def write_cycles(self) -> str | None:
         """Append the pending cycles to the cycles file as one chunk; an error message or
@@ -226,33 +228,31 @@ class OpenRun:
         if not (self.dirty and self.failed is None):
             return None
         self.dirty = False
-        try:
-            for w in self.writers:
-                if w is not None:
-                    w.sync()
-        except OSError as exc:
-            return self.fail(f"raw sample file {self.path.name}: fsync: {exc}")
-        return None
+        return self._each_writer(RawWriter.sync, "fsync")
 
     def close(self) -> str | None:
         """Write what is pending and close the files; returns an error message or None."""
         error = self.write_chunk() if self.pending else None
         error = self.write_cycles() or error
         if self.failed is None:
-            try:
-                for w in self.writers:
-                    if w is not None:
-                        w.close()
-            except OSError as exc:
-                return self.fail(f"raw sample file {self.path.name}: close: {exc}")
+            return self._each_writer(RawWriter.close, "close") or error
         return error
+
+    def _each_writer(self, op: Callable[[RawWriter], None], what: str) -> str | None:
+        """``op`` on every open file; the error message of the first that fails (the run's
+        files then count as failed), or None."""
+        try:
+            for w in self.writers:
+                op(w)
+        except OSError as exc:
+            return self.fail(f"raw sample file {self.path.name}: {what}: {exc}")
+        return None
 
     def fail(self, message: str) -> str:
         self.failed = message
         for w in self.writers:
-            if w is not None:
-                with contextlib.suppress(OSError):
-                    w.close()
+            with contextlib.suppress(OSError):
+                w.close()
         return message
 
     def _header(self) -> dict[str, str | float]:
