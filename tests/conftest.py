@@ -31,6 +31,32 @@ CHROMIUM_FLAGS = [
     "--disable-sync",
 ]
 
+#: The samples CSV's columns in order: the format clients parse, so spelled out, not derived.
+SAMPLE_COLUMNS_CSV = [
+    "t_s",
+    "position_um",
+    "voltage_v",
+    "friction_n",
+    "normal_force_n",
+    "amplitude_um",
+    "offset_um",
+    "target_um",
+    "true_position_um",
+    "contact_potential_v",  # issue 12: new columns at the end
+]
+
+#: A 2 s run of the ISO 12156-1 recipe's condition (REST spec): far short of its 75 min and
+#: without a bath temperature, so it never makes a standard result.
+SHORT_ISO_RUN: dict[str, Any] = {
+    "recipe": "iso-12156-1",
+    "recipe_condition": 0,
+    "frequency_hz": 50,
+    "amplitude_um": 500,
+    "normal_force_n": 1.96133,
+    "duration_s": 2,
+    "ramp_s": 0.2,
+}
+
 
 def free_port() -> int:
     with socket.socket() as s:

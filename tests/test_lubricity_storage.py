@@ -32,6 +32,7 @@ from server.storage.export import (
 from server.storage.rawfile import RawReader
 from server.storage.recorder import StorageRecorder
 from server.storage.slow import read_slow
+from tests.conftest import SAMPLE_COLUMNS_CSV
 from tests.lubricity_blocks import bath_c, block, run_record
 
 MOTION_AT_S = 1.0  # rig time of motion start in the recorded run, s
@@ -137,16 +138,7 @@ def test_csvs_carry_the_new_columns_at_the_end_and_the_summary(rec: StorageRecor
     run_id = _record(rec)
     row = rec.db.get_run(run_id)
     samples, head = _csv(iter_samples_csv(row, rec.data_dir))
-    assert list(samples.columns)[:8] == [
-        "t_s",
-        "position_um",
-        "voltage_v",
-        "friction_n",
-        "normal_force_n",
-        "amplitude_um",
-        "offset_um",
-        "target_um",
-    ]
+    assert list(samples.columns)[:8] == SAMPLE_COLUMNS_CSV[:8]
     assert list(samples.columns)[-1] == "contact_potential_v"
     assert len(samples) == 25_000
     # t_s counts from motion start: the heating phase is negative

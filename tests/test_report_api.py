@@ -9,16 +9,8 @@ import time
 import pytest
 from pypdf import PdfReader
 
-from tests.conftest import Server
-from tests.test_results_api import run_to_end
-
-SCAR = {
-    "scar_x_um": 430,
-    "scar_y_um": 410,
-    "air_temperature_c": 25,
-    "relative_humidity_start_pct": 50,
-    "relative_humidity_end_pct": 50,
-}
+from tests.conftest import SHORT_ISO_RUN, Server
+from tests.test_results_api import SCAR, run_to_end
 
 
 def pdf_text(data: bytes) -> str:
@@ -27,13 +19,7 @@ def pdf_text(data: bytes) -> str:
 
 def test_short_iso_run_is_not_a_standard_result_and_its_report_says_so(server: Server) -> None:
     spec = {
-        "recipe": "iso-12156-1",
-        "recipe_condition": 0,
-        "frequency_hz": 50,
-        "amplitude_um": 500,
-        "normal_force_n": 1.96133,
-        "duration_s": 2,
-        "ramp_s": 0.2,
+        **SHORT_ISO_RUN,
         "sample_label": "S-4711",
         "specimen_ball": "B-22",
         "specimen_disc": "D-9",

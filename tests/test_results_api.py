@@ -7,7 +7,16 @@ import io
 import pandas as pd
 import pytest
 
-from tests.conftest import Server, wait_for
+from tests.conftest import SHORT_ISO_RUN, Server, wait_for
+
+#: A scar entry: MWSD 420 µm, air 25 °C at 50 % RH (AVP 1.58427 kPa).
+SCAR = {
+    "scar_x_um": 430,
+    "scar_y_um": 410,
+    "air_temperature_c": 25,
+    "relative_humidity_start_pct": 50,
+    "relative_humidity_end_pct": 50,
+}
 
 
 def run_to_end(s: Server, spec: dict) -> dict:
@@ -87,32 +96,16 @@ def test_recipe_run_reports_conformance_and_takes_a_result(server: Server) -> No
 
 
 def test_ws14_for_the_iso_recipe_and_a_run_without_recipe(server: Server) -> None:
-    iso = {
-        "recipe": "iso-12156-1",
-        "recipe_condition": 0,
-        "frequency_hz": 50,
-        "amplitude_um": 500,
-        "normal_force_n": 1.96133,
-        "duration_s": 2,
-        "ramp_s": 0.2,
-    }
-    info = run_to_end(server, iso)
+    info = run_to_end(server, SHORT_ISO_RUN)
     conf = info["conformance"]
     params = {p["parameter"]: p for p in conf["parameters"]}
     assert conf["status"] != "conforming"  # stopped short of 75 min, no bath temperature
     assert params["fluid_temperature_c"]["status"] == "not_measured"
-    scar = {
-        "scar_x_um": 430,
-        "scar_y_um": 410,
-        "air_temperature_c": 25,
-        "relative_humidity_start_pct": 50,
-        "relative_humidity_end_pct": 50,
-    }
     with server.op() as c:
-        res = c.post(f"/api/runs/{info['run_id']}/result", json=scar).json()
+        res = c.post(f"/api/runs/{info['run_id']}/result", json=SCAR).json()
         # AVP = 0.5 * p_sat(25 C) = 0.5 * 3.16853 = 1.58427 kPa; WS1.4 = 420 + 60 (1.4 - AVP)
         assert res["avp_kpa"] == pytest.approx(1.58427, abs=1e-4)
         assert res["ws14_um"] == pytest.approx(420 + 60 * (1.4 - 1.58427), abs=0.01)
         plain = run_to_end(server, {"frequency_hz": 50, "amplitude_um": 200, "duration_s": 1})
-        res = c.post(f"/api/runs/{plain['run_id']}/result", json=scar).json()
+        res = c.post(f"/api/runs/{plain['run_id']}/result", json=SCAR).json()
         assert res["mwsd_um"] == pytest.approx(420.0) and res["ws14_um"] is None

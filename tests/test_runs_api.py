@@ -14,21 +14,9 @@ import pandas as pd
 import pytest
 
 from server.model.cycles import CYCLE_FIELDS
-from tests.conftest import Server, start_server, wait_for
+from tests.conftest import SAMPLE_COLUMNS_CSV, Server, start_server, wait_for
 
 SPEC = {"controller": "dac", "frequency_hz": 50, "amplitude_um": 200, "ramp_s": 0.3}
-SAMPLE_COLUMNS_CSV = [
-    "t_s",
-    "position_um",
-    "voltage_v",
-    "friction_n",
-    "normal_force_n",
-    "amplitude_um",
-    "offset_um",
-    "target_um",
-    "true_position_um",
-    "contact_potential_v",  # issue 12: new columns at the end
-]
 CYCLE_COLUMNS_CSV = ["index", *CYCLE_FIELDS]
 
 
