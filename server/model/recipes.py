@@ -34,15 +34,5 @@ class RecipeSummary(BaseModel):
 
     @classmethod
     def of(cls, recipe: Recipe) -> RecipeSummary:
-        return cls(
-            name=recipe.name,
-            title=recipe.title,
-            standard=recipe.standard,
-            edition=recipe.edition,
-            settle_s=recipe.settle_s,
-            conditions=[
-                ConditionSummary.model_validate(c, from_attributes=True) for c in recipe.conditions
-            ],
-            unconfirmed=list(recipe.unconfirmed),
-            notes=recipe.notes,
-        )
+        """The summary of ``recipe``: its fields of the same names."""
+        return cls.model_validate(recipe, from_attributes=True)
