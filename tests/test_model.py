@@ -33,7 +33,8 @@ from server.model.states import (
 from server.runs.state import StateMachine
 from server.spec import TestSpec
 
-ALLOWED = [(a, b) for a, targets in TRANSITIONS.items() for b in targets]
+# sorted: the targets are sets, and pytest-xdist needs the same order in every worker
+ALLOWED = [(a, b) for a, targets in TRANSITIONS.items() for b in sorted(targets)]
 FORBIDDEN = [(a, b) for a in RunState for b in RunState if b not in TRANSITIONS[a]]
 
 
@@ -67,7 +68,7 @@ def test_state_machine_numbers_its_transitions() -> None:
     assert m.state is RunState.RUNNING and m.last is b
 
 
-QUEUE_ALLOWED = [(a, b) for a, targets in QUEUE_TRANSITIONS.items() for b in targets]
+QUEUE_ALLOWED = [(a, b) for a, targets in QUEUE_TRANSITIONS.items() for b in sorted(targets)]
 QUEUE_FORBIDDEN = [
     (a, b) for a in QueueStatus for b in QueueStatus if b not in QUEUE_TRANSITIONS[a]
 ]
