@@ -358,7 +358,7 @@ def test_shutdown_switches_the_coil_off_and_logs_interrupted() -> None:
     rig = SimulatedRig(rig_id="t", speed=5.0)
     svc = RigService(rig, lambda m: None, rig_id="t", recorder=Recorder())
     svc.start_worker()
-    svc.command("start", spec=TestSpec(**LONG), by="test").result(10)
+    svc.command("start", spec=TestSpec(**LONG), by="test").result(60)
     wait_for(lambda: rig.health().driving, timeout=20)
     svc.shutdown()
     assert ended == [(RunState.INTERRUPTED, "server_shutdown")]

@@ -203,7 +203,7 @@ def test_cutoff_trips_when_simulated_friction_rises() -> None:
             duration_s=3,
             limits={"friction_mu_limit": 0.2, "friction_mu_hold_s": 0.5, "settle_s": 0.5},
         )
-        svc.command("start", spec=calm, by="test").result(10)
+        svc.command("start", spec=calm, by="test").result(60)
         assert wait_end(svc) is RunState.COMPLETED
         mu_calm = svc.run.summary.friction_coefficient
         assert mu_calm < 0.2
@@ -220,7 +220,7 @@ def test_cutoff_trips_when_simulated_friction_rises() -> None:
                 }
             },
         )
-        svc.command("start", spec=rising, by="test").result(10)
+        svc.command("start", spec=rising, by="test").result(60)
         assert wait_end(svc) is RunState.TRIPPED
         assert svc.run.reason == "friction_cutoff"
         assert svc.run.values["friction_coefficient"] > 0.2

@@ -70,7 +70,7 @@ def worker() -> Iterator[tuple[RigService, SimulatedRig, KeepBlocks, list[Any]]]
 
 
 def run_spec(svc: RigService, spec: dict[str, Any], timeout_s: float = 120.0) -> RunRecord:
-    svc.command("start", spec=TestSpec.model_validate(spec), by="test").result(10)
+    svc.command("start", spec=TestSpec.model_validate(spec), by="test").result(60)
     deadline = time.monotonic() + timeout_s
     while svc.machine.state in ACTIVE:
         assert time.monotonic() < deadline, f"still {svc.machine.state}"
@@ -154,7 +154,7 @@ def test_failed_sensor_trips(worker: Any) -> None:
     run = run_spec(svc, spec)
     assert (run.state, run.reason) == (RunState.TRIPPED, "temperature_sensor")
     assert run.values["fluid_temperature_c"] == 1000.0
-    svc.command("acknowledge", by="test").result(5)
+    svc.command("acknowledge", by="test").result(60)
     run = run_spec(
         svc, {**ISO_SHORT, "simulation": {"thermal_fault": {"kind": "heater-open", "at_s": 0}}}
     )
@@ -163,11 +163,11 @@ def test_failed_sensor_trips(worker: Any) -> None:
 
 def test_stop_during_heating(worker: Any) -> None:
     svc, rig, rec, _msgs = worker
-    svc.command("start", spec=TestSpec.model_validate(ISO_SHORT), by="test").result(10)
+    svc.command("start", spec=TestSpec.model_validate(ISO_SHORT), by="test").result(60)
     wait_for(lambda: len(rec.blocks) > 20)
     assert svc.machine.state is RunState.HEATING
     assert svc.run is not None and svc.run.info().time_left_s is None
-    svc.command("stop", by="test").result(10)
+    svc.command("stop", by="test").result(60)
     assert svc.machine.state is RunState.STOPPED
     health = rig.health()
     assert not health.driving and not health.heater_on

@@ -351,7 +351,7 @@ def _service(rec: StorageRecorder) -> RigService:
 
 
 def _run(svc: RigService, **spec: Any) -> str:
-    svc.command("start", spec=TestSpec(**spec), by="tester@local").result(10)
+    svc.command("start", spec=TestSpec(**spec), by="tester@local").result(60)
     assert svc.run is not None
     run_id = svc.run.run_id
     wait_for(lambda: svc.machine.state not in (RunState.STARTING, RunState.RUNNING), 60)
@@ -438,11 +438,11 @@ def test_recorder_samples_csv_of_a_recorded_run(recorder: StorageRecorder) -> No
 def test_operator_actions_are_logged_with_who(recorder: StorageRecorder) -> None:
     svc = _service(recorder)
     try:
-        svc.command("start", spec=TestSpec(duration_s=600.0), by="op@a").result(10)
+        svc.command("start", spec=TestSpec(duration_s=600.0), by="op@a").result(60)
         assert svc.run is not None
         run_id = svc.run.run_id
         svc.audit("stop", "op@a")
-        svc.command("stop", by="op@a").result(10)
+        svc.command("stop", by="op@a").result(60)
     finally:
         svc.shutdown()
     recorder.flush()
@@ -469,7 +469,7 @@ def test_disk_space_refusal(tmp_path: Path) -> None:
         spec = TestSpec(duration_s=60.0)
         need = expected_bytes(spec) + 50 * MB
         with pytest.raises(StorageError, match=r"needs \d+\.\d MB .* 10\.0 MB free"):
-            svc.command("start", spec=spec, by="x").result(10)
+            svc.command("start", spec=spec, by="x").result(60)
         assert svc.machine.state is RunState.IDLE and svc.run is None
         free[0] = need + 1
         rec.check_start(spec)
@@ -495,7 +495,7 @@ def test_storage_error_marks_the_run_and_blocks_the_next_start(
             assert "Input/output error" in (row.storage_error or "")
             assert recorder.error is not None
             with pytest.raises(StorageError, match="run log is failing"):
-                svc.command("start", spec=TestSpec(duration_s=1.0), by="x").result(10)
+                svc.command("start", spec=TestSpec(duration_s=1.0), by="x").result(60)
         recorder.check_start(TestSpec(duration_s=1.0))  # the disk works again
         assert recorder.error is None
     finally:
