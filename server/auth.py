@@ -45,13 +45,20 @@ class Principal:
     """Who is asking: role and a label for the audit log (the user's name, never a token).
 
     ``credential`` is the SHA-256 of the token or session it came from (re-checked on open
-    websockets); ``cookie`` says which of the two it was."""
+    websockets); ``cookie`` says which of the two it was; ``named`` is true for a person's
+    account (``hfrr user add``), false for the tokens.json / settings tokens and no-auth."""
 
     role: Role
     label: str
     user: str | None = None
     cookie: bool = False
     credential: str | None = None
+    named: bool = False
+
+    @property
+    def person(self) -> str:
+        """The person's name for a run's operator ("" when the login names no person)."""
+        return self.label if self.named else ""
 
 
 @dataclass(frozen=True)
@@ -109,7 +116,11 @@ class Authenticator:
         if user is None:
             return Principal(Role.NONE, "bad-token")
         return Principal(
-            _ROLES[user.role], display_name(user.name), user=user.name, credential=digest(token)
+            _ROLES[user.role],
+            display_name(user.name),
+            user=user.name,
+            credential=digest(token),
+            named=user.source != SOURCE_LEGACY,
         )
 
     def open_session(self, p: Principal) -> str:
@@ -139,6 +150,7 @@ class Authenticator:
             user=name,
             cookie=True,
             credential=digest(value),
+            named=session.user.source != SOURCE_LEGACY,
         )
 
     def still_valid(self, p: Principal) -> bool:

@@ -22,7 +22,8 @@ from fastapi.staticfiles import StaticFiles
 import server
 from server.api.deps import Viewer
 from server.model.recipes import RecipeSummary
-from server.recipes import load_builtin_recipes
+from server.recipes import Recipe, load_builtin_recipes
+from server.scheduling.plan import recipe_spec
 
 #: The dashboard's files: ``HFRR_WEB_DIR`` if set (the container installs the package
 #: non-editable and keeps web/ at /app/web), else the repository's web/ beside the package.
@@ -66,6 +67,36 @@ class _StaticNoCache(StaticFiles):
         return resp
 
 
+#: What the picker sets from a recipe condition: the set points, the bath, the simulated fluid
+#: and the friction cut-off (every key, so a condition without a bath clears the last one's).
+PICKER_FIELDS = {
+    "frequency_hz",
+    "amplitude_um",
+    "normal_force_n",
+    "duration_s",
+    "recipe",
+    "recipe_condition",
+    "fluid",
+    "fluid_temperature_c",
+    "temperature_band_c",
+    "temperature_settle_s",
+    "temperature_policy",
+}
+PICKER_LIMITS = {"friction_mu_limit", "friction_mu_hold_s", "friction_mu_spike"}
+
+
+def _with_specs(recipe: Recipe) -> RecipeSummary:
+    """The recipe's summary, each condition with the spec fields a start of it sets, as the
+    queue's :func:`recipe_spec` makes them (the operator's labels are left to the form)."""
+    out = RecipeSummary.of(recipe)
+    for i, c in enumerate(out.conditions):
+        spec = recipe_spec(recipe, i)
+        c.spec = spec.model_dump(mode="json", include=PICKER_FIELDS)
+        limits = spec.limits.model_dump(mode="json", include=PICKER_LIMITS)
+        c.spec.update({f"limits.{k}": v for k, v in limits.items()})
+    return out
+
+
 def include(app: FastAPI) -> None:
     """Mount the dashboard on ``app`` (called by ``server.app.create_app``)."""
     index = WEB_DIR / "index.html"
@@ -78,7 +109,7 @@ def include(app: FastAPI) -> None:
         response_model_exclude_none=True,
     )
     async def recipes(_: Viewer) -> list[RecipeSummary]:
-        return [RecipeSummary.of(r) for r in load_builtin_recipes().values()]
+        return [_with_specs(r) for r in load_builtin_recipes().values()]
 
     @app.get("/", include_in_schema=False)
     async def dashboard() -> Response:

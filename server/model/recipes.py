@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from pydantic import BaseModel
+from typing import Any
+
+from pydantic import BaseModel, Field
 
 from server.recipes import Recipe, Tolerance
 
@@ -18,6 +20,11 @@ class ConditionSummary(BaseModel):
     fluid_temperature_c: float | None = None
     fluid_volume_ml: float | None = None
     tolerances: dict[str, Tolerance]
+    spec: dict[str, Any] | None = Field(
+        None,
+        description="the TestSpec fields a start of this condition sets (bath and simulated"
+        " fluid included), as the queue runs it; the form's picker applies them",
+    )
 
 
 class RecipeSummary(BaseModel):

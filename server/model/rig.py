@@ -82,3 +82,4 @@ class RoleAnswer(BaseModel):
 
 class WhoAmI(RoleAnswer):
     auth: bool = Field(description="false when the server runs with --no-auth")
+    name: str = Field("", description='the logged-in person\'s name ("" for a shared token)')

@@ -10,6 +10,7 @@ export class Auth {
   constructor(onRole) {
     this.onRole = onRole;
     this.role = "none";
+    this.name = ""; // the logged-in person (a named user), "" for a shared token
     this.enabled = true;
     this.form = $("login-form");
     this.token = $("login-token");
@@ -26,6 +27,7 @@ export class Auth {
     const res = await api.whoami();
     if (res.ok && res.data) {
       this.enabled = res.data.auth !== false;
+      this.name = res.data.name || "";
       this.set(res.data.role || "none");
     } else {
       this.error.textContent = res.message;
@@ -60,7 +62,7 @@ export class Auth {
     document.body.dataset.role = role;
     const badge = $("role-badge");
     badge.dataset.role = role;
-    badge.textContent = !this.enabled ? "no access control" : role === "none" ? "not logged in" : role;
+    badge.textContent = !this.enabled ? "no access control" : role === "none" ? "not logged in" : this.name ? `${this.name} · ${role}` : role;
     this.form.hidden = role === "operator" || !this.enabled;
     this.logoutButton.hidden = role === "none" || !this.enabled;
     $("viewer-note").hidden = role !== "viewer";

@@ -39,6 +39,7 @@ const link = new LiveLink({
     switch (msg.type) {
       case "hello":
         status.onHello(msg);
+        awaitRecord(msg.state, msg.run);
         plots.setRun(msg.run);
         queue.refresh();
         if (msg.role && msg.role !== auth.role) auth.refresh();
@@ -48,6 +49,7 @@ const link = new LiveLink({
         plots.setRun(msg.run);
         queue.refresh(); // a queued test started or ended
         if (TERMINAL.has(msg.state.state) && history.available !== false) history.refresh();
+        awaitRecord(msg.state, msg.run);
         break;
       case "page":
         plots.onPage(msg);
@@ -223,6 +225,21 @@ $("run-view-close").addEventListener("click", () => {
   if (location.hash.startsWith("#run=")) window.history.replaceState(null, "", location.pathname + location.search);
 });
 $("queue-recipe-button").addEventListener("click", queueRecipe);
+/** After a run ends, the way to its view (scar entry, report) once its record is final. */
+async function awaitRecord(state, run) {
+  const id = TERMINAL.has(state.state) && run ? run.run_id : null;
+  $("run-next").hidden = true;
+  for (let i = 0; id && i < 120; i += 1) {
+    const res = await api.run(id);
+    if (res.ok && !res.data.live && (!res.data.spec.recipe || res.data.conformance)) break;
+    await new Promise((done) => setTimeout(done, 500));
+  }
+  if (id && status.run && status.run.run_id === id) $("run-next").hidden = false;
+}
+$("run-next-link").addEventListener("click", (ev) => {
+  ev.preventDefault();
+  if (status.run) openRun(status.run.run_id);
+});
 $("spec-form").addEventListener("submit", (ev) => {
   ev.preventDefault();
   start();

@@ -37,7 +37,8 @@ export class RecipePicker {
         const group = el("optgroup", { label: `${r.title}` });
         (r.conditions || []).forEach((c, i) => {
           const key = `recipe:${r.name}:${i}`;
-          const spec = Object.fromEntries(SET_POINTS.filter((k) => c[k] !== undefined).map((k) => [k, c[k]]));
+          // the server's spec for the condition (bath and fluid too), else the set points
+          const spec = c.spec ? { ...c.spec } : Object.fromEntries(SET_POINTS.filter((k) => c[k] !== undefined).map((k) => [k, c[k]]));
           spec.recipe = r.name;
           spec.recipe_condition = i; // ignored by a form whose schema has no such field
           this.choices.set(key, { spec, recipe: r, condition: c });

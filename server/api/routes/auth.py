@@ -76,6 +76,6 @@ def logout(request: Request, st: StateDep, response: Response) -> RoleAnswer:
     return RoleAnswer(role="none")
 
 
-@router.get("/api/whoami", summary="The caller's role (no token needed)")
+@router.get("/api/whoami", summary="The caller's role and name (no token needed)")
 def whoami(st: StateDep, p: Annotated[Principal, Depends(get_principal)]) -> WhoAmI:
-    return WhoAmI(role=_role_name(p.role), auth=st.auth.enabled)
+    return WhoAmI(role=_role_name(p.role), auth=st.auth.enabled, name=p.person)

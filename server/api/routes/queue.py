@@ -16,8 +16,9 @@ from anyio import CapacityLimiter
 from fastapi import APIRouter, HTTPException, Query, status
 from pydantic import BaseModel, Field, ValidationError
 
-from server.api.deps import QueueDep, ServiceDep, Viewer, Who
+from server.api.deps import Operator, QueueDep, ServiceDep, Viewer, Who
 from server.api.errors import excerpt
+from server.api.routes.rig import with_operator
 from server.model.queue import QueueAdded, QueueError, QueueSnapshot
 from server.runs.manager import RigService
 from server.scheduling.plan import QueueRequest, UnknownRecipe, expand
@@ -79,9 +80,10 @@ async def get_queue(
     responses={409: {"description": "the queue is full (HFRR_MAX_QUEUE_ITEMS)"}},
 )
 async def add(
-    body: QueueRequest | list[QueueRequest], q: QueueDep, svc: ServiceDep, who: Who
+    body: QueueRequest | list[QueueRequest], q: QueueDep, svc: ServiceDep, who: Who, p: Operator
 ) -> QueueAdded:
-    specs = _expand(body if isinstance(body, list) else [body])
+    reqs = body if isinstance(body, list) else [body]
+    specs = [with_operator(s, p.person) for s in _expand(reqs)]
 
     def work() -> QueueAdded:
         items = q.add(specs, by=who)

@@ -6,7 +6,7 @@ import asyncio
 
 from fastapi import APIRouter, HTTPException, Request, status
 
-from server.api.deps import ServiceDep, StateDep, Viewer, Who
+from server.api.deps import Operator, ServiceDep, StateDep, Viewer, Who
 from server.api.routes.lab import start_warnings
 from server.devices.rig import RigError
 from server.model.errors import Busy, Latched, StorageError
@@ -63,11 +63,19 @@ def get_rig(st: StateDep, _: Viewer) -> RigSnapshot:
 
 
 @router.post("/rig/start", summary="Start a test (409 when busy or a trip is latched)")
-async def start(spec: TestSpec, svc: ServiceDep, who: Who, request: Request) -> RigSnapshot:
+async def start(
+    spec: TestSpec, svc: ServiceDep, who: Who, p: Operator, request: Request
+) -> RigSnapshot:
+    spec = with_operator(spec, p.person)
     warnings = await start_warnings(request, spec)  # calibration policy: 409 on refuse
     snap = await _control(svc, "start", who, spec)
     snap.warnings = warnings or None
     return snap
+
+
+def with_operator(spec: TestSpec, person: str) -> TestSpec:
+    """The run's operator is the logged-in person unless the spec names one."""
+    return spec if spec.operator or not person else spec.model_copy(update={"operator": person})
 
 
 @router.post("/rig/stop", summary="Stop the test (ends as 'stopped'); idempotent")
