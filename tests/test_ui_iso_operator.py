@@ -97,27 +97,28 @@ class Steps:
             assert inside and b["drawn"], f"{step}: {b['sel']} not on screen: {b}"
 
     def table(self) -> str:
-        """Each element's box at the step where it came closest to an edge of the viewport."""
+        """Per element: its box at the step where it came closest to an edge of the viewport,
+        the room left to each edge there (left/top/right/bottom, px), and how many distinct
+        boxes it had over the steps."""
         rows = []
         for sel in ON_SCREEN:
-            best = None
-            for step, boxes in self.seen.items():
-                b = next(x for x in boxes if x["sel"] == sel)
-                room = min(b["left"], b["top"], b["vw"] - b["right"], b["vh"] - b["bottom"])
-                if best is None or room < best[0]:
-                    best = (room, step, b)
-            assert best is not None
-            room, step, b = best
-            moved = {
-                (round(x["left"]), round(x["top"]), round(x["right"]), round(x["bottom"]))
-                for boxes in self.seen.values()
-                for x in boxes
-                if x["sel"] == sel
+            mine = [
+                (step, next(x for x in boxes if x["sel"] == sel))
+                for step, boxes in self.seen.items()
+            ]
+            rooms = [
+                (step, b, (b["left"], b["top"], b["vw"] - b["right"], b["vh"] - b["bottom"]))
+                for step, b in mine
+            ]
+            step, b, room = min(rooms, key=lambda r: min(r[2]))
+            distinct = {
+                tuple(round(b[k]) for k in ("left", "top", "right", "bottom")) for _, b in mine
             }
             rows.append(
                 f"{sel:16} {step:18} x {b['left']:.1f}–{b['right']:.1f}"
-                f" y {b['top']:.1f}–{b['bottom']:.1f}  room {room:.1f} px"
-                f"  ({len(moved)} distinct boxes over {len(self.seen)} steps)"
+                f" y {b['top']:.1f}–{b['bottom']:.1f}  room l/t/r/b "
+                + "/".join(f"{r:.0f}" for r in room)
+                + f"  ({len(distinct)} distinct boxes over {len(mine)} steps)"
             )
         return "\n".join(rows)
 

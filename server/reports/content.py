@@ -46,10 +46,10 @@ class ResultBox:
 def _duration(seconds: float | None) -> str:
     if seconds is None:
         return "-"
-    minutes, sec = divmod(max(0.0, seconds), 60.0)
-    if minutes >= 1:
-        return f"{int(minutes)} min {sec:.0f} s"
-    return f"{sec:.1f} s"
+    if seconds < 59.95:
+        return f"{max(0.0, seconds):.1f} s"
+    minutes, sec = divmod(round(seconds), 60)  # whole seconds first: 4499.6 s is 75 min 0 s
+    return f"{minutes} min {sec} s"
 
 
 def identification(d: ReportData) -> list[tuple[str, str]]:
