@@ -6,7 +6,8 @@ the command printed, and at 1366×768 runs ISO 12156-1 on the simulated rig star
 checklist and Start; waits for the end; enters the scar (x, y) in the run's view, whose
 ambient readings come pre-filled from the rig's record; opens the printable report and
 downloads the PDF. At every step Start, Stop, the rig state and the time left must lie
-inside the viewport and be the element drawn at their centre (not clipped or covered).
+inside the viewport and be the element drawn at their centre (not clipped or covered), and
+the page itself must not scroll (only the form and the right-hand pane do).
 The PDF's text, read back with pypdf, holds the run id, the sample ID, the operator's name
 from the login, the MWSD and a verdict against each fuel specification.
 
@@ -47,7 +48,8 @@ BOXES = """(sels) => sels.map((sel) => {
   const hit = document.elementFromPoint(x, y);
   return { sel, left: r.left, top: r.top, right: r.right, bottom: r.bottom,
            drawn: hit !== null && (hit === n || n.contains(hit)),
-           vw: window.innerWidth, vh: window.innerHeight };
+           vw: window.innerWidth, vh: window.innerHeight,
+           pageScroll: document.scrollingElement.scrollHeight - window.innerHeight };
 })"""
 
 
@@ -95,6 +97,7 @@ class Steps:
                 and b["bottom"] > b["top"]
             )
             assert inside and b["drawn"], f"{step}: {b['sel']} not on screen: {b}"
+            assert b["pageScroll"] <= 0, f"{step}: the page itself scrolls: {b}"
 
     def table(self) -> str:
         """Per element: its box at the step where it came closest to an edge of the viewport,
@@ -236,3 +239,11 @@ def test_named_operator_runs_iso_12156_1_at_1366x768_and_gets_the_report(
     assert "not a standard result" not in flat.lower()
     print("\nbounding boxes at 1366×768, each at its tightest step:\n" + steps.table())
     print("steps (s from login):", ", ".join(f"{k} {v:.1f}" for k, v in steps.at.items()))
+    for step, boxes in steps.seen.items():
+        print(
+            f"{step:18}",
+            "  ".join(
+                f"{b['sel'][1:]} {b['left']:.0f},{b['top']:.0f}–{b['right']:.0f},{b['bottom']:.0f}"
+                for b in boxes
+            ),
+        )
