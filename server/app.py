@@ -43,7 +43,7 @@ from server.config import Settings
 from server.devices.rig import Rig
 from server.hub import DROPPABLE, Client, Hub
 from server.lab.service import LabService
-from server.model.messages import Cycles, Heartbeat
+from server.model.messages import Cycles, Heartbeat, QueueMsg
 from server.model.rig import Liveness
 from server.runs.manager import RigService, RunRecorder
 from server.scheduling.conformance import run_conformance
@@ -133,6 +133,7 @@ def create_app(
             auto_confirm=settings.rig == "sim" and settings.sim_auto_confirm,
             max_items=settings.max_queue_items,
         )
+        queue.on_change = lambda snap: publish(QueueMsg(queue=snap))
         app.state.hfrr = AppState(settings, auth, hub, service, queue, runlog)
         lab = (
             None

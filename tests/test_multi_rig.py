@@ -110,7 +110,8 @@ def test_two_servers_one_database(tmp_path: Any, pg_url: str) -> None:
                 # of its centring move (recorded before t = 0)
                 assert detail["samples"] >= 15000
                 n_cycles = len(next(iter(cyc["columns"].values()))) if "columns" in cyc else None
-                assert n_cycles == detail["summary"]["cycles"] == 74
+                # every cycle of the 1.5 s at 50 Hz, the last one (ending with the run) too
+                assert n_cycles == detail["summary"]["cycles"] == 75
         with b.op() as c:  # the other server sees the same log
             assert c.get("/api/runs", params={"limit": 100}).json()["total"] == 8
     finally:

@@ -13,6 +13,7 @@ from server.config import Settings
 from server.hub import Hub
 from server.runs.manager import RigService
 from server.scheduling.queue import Queue
+from server.spec import TestSpec
 from server.storage.recorder import StorageRecorder
 
 
@@ -109,6 +110,14 @@ async def operator_name(
     forwarded address only when it came from a configured trusted proxy)."""
     host = request.client.host if request.client else "?"
     return f"{p.label}@{host}"
+
+
+def signed(spec: TestSpec, p: Principal) -> TestSpec:
+    """``spec`` with the logged-in user's name as its operator when it names none (with
+    access control off there is no name to give)."""
+    if spec.operator or p.user is None:
+        return spec
+    return spec.model_copy(update={"operator": p.label})
 
 
 ServiceDep = Annotated[RigService, Depends(get_service)]

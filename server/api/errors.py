@@ -18,6 +18,8 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from server.api.login_page import login_page, wants_page
+
 #: Characters of an offending input echoed back in a 422, at most.
 EXCERPT_CHARS = 80
 
@@ -76,10 +78,13 @@ def _as_items(detail: Any) -> list[ErrorItem]:
 
 async def http_error(request: Request, exc: Exception) -> Response:
     """HTTP errors as FastAPI answers them, except that a route's 422 has the same shape as
-    a validation 422 (``detail`` a list of ``type``/``loc``/``msg``), as the schema says."""
+    a validation 422 (``detail`` a list of ``type``/``loc``/``msg``), as the schema says,
+    and a browser's 401 is the login page (:mod:`server.api.login_page`)."""
     if isinstance(exc, StarletteHTTPException) and exc.status_code == 422:
         return JSONResponse({"detail": _as_items(exc.detail)}, status_code=422, headers=exc.headers)
     assert isinstance(exc, StarletteHTTPException)
+    if exc.status_code == 401 and wants_page(request):  # a person, not a client: a page
+        return login_page(request, exc.headers)
     return await http_exception_handler(request, exc)
 
 

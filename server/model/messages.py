@@ -13,6 +13,7 @@ from pydantic import BaseModel, Field, TypeAdapter
 
 from server.devices.rig import RigHealth, RigInfo
 from server.model.cycles import CycleMetrics
+from server.model.queue import QueueSnapshot
 from server.model.states import RunState
 from server.model.summary import RunSummary
 from server.model.values import Values
@@ -130,8 +131,18 @@ class Heartbeat(_Msg):
     dropped_pages: int = 0
 
 
-MESSAGE_TYPES = (Hello, State, Page, Cycles, TripMsg, Heartbeat)
+class QueueMsg(_Msg):
+    """The queue after a change: an add, reorder, removal, confirmation, pause or resume, or
+    an item's start or end. Every screen shows it at once (no polling). Kept by the hub
+    like ``state`` (never dropped for a slow client); ``queue.revision`` orders it against
+    the REST answers (GET /api/queue and the changes' replies), which have the same shape."""
+
+    type: Literal["queue"] = "queue"
+    queue: QueueSnapshot
+
+
+MESSAGE_TYPES = (Hello, State, Page, Cycles, TripMsg, Heartbeat, QueueMsg)
 Message = Annotated[
-    Hello | State | Page | Cycles | TripMsg | Heartbeat, Field(discriminator="type")
+    Hello | State | Page | Cycles | TripMsg | Heartbeat | QueueMsg, Field(discriminator="type")
 ]
 MESSAGE = TypeAdapter(Message)

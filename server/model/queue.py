@@ -84,6 +84,12 @@ class QueueSnapshot(BaseModel):
     current: str | None = Field(description="id of the item whose run is going")
     finished_total: int
     items: list[QueueItem]
+    revision: int = Field(
+        0,
+        ge=0,
+        description="the queue's change counter: a snapshot with a lower revision is older "
+        "(a page drops it when a newer one is shown)",
+    )
 
 
 class QueueAdded(QueueSnapshot):

@@ -82,3 +82,6 @@ class RoleAnswer(BaseModel):
 
 class WhoAmI(RoleAnswer):
     auth: bool = Field(description="false when the server runs with --no-auth")
+    name: str | None = Field(
+        None, max_length=100, description="the logged-in user's name (a run's operator)"
+    )

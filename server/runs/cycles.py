@@ -90,7 +90,9 @@ class CycleAnalyzer:
         n_cand = max(0, math.floor((t[-1] + half - self.t0) / self.cycle_s) - self.index + 1)
         ends = self.t0 + (self.index + 1 + np.arange(n_cand)) * self.cycle_s
         j_end = np.searchsorted(t, ends - half)
-        complete = j_end < t.size
+        # complete once its last sample (one period before its end) is in: the last cycle of
+        # a run ends with the run's last sample, and no later sample comes to close it
+        complete = ends - self.period_s - half <= t[-1]
         ends, j_end = ends[complete], j_end[complete]
         if j_end.size == 0:
             self._buf = {c: v[keep_from:] for c, v in self._buf.items()}

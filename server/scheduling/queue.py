@@ -3,6 +3,10 @@
 The items and their status table are :mod:`server.model.queue`. On real hardware every item
 waits in ``awaiting_operator`` until ``confirm`` (new specimens mounted); with the simulated
 rig items may confirm themselves.
+
+Every change (add, reorder, remove, confirm, pause or resume, and the runner's start, finish
+or "awaiting operator" of an item) increments :attr:`Queue.revision` and hands the new
+snapshot to :attr:`Queue.on_change` (the app publishes it as a websocket ``queue`` message).
 """
 
 from __future__ import annotations
@@ -12,6 +16,7 @@ import logging
 import secrets
 import threading
 import time
+from collections.abc import Callable
 from typing import Protocol
 
 from server.model.errors import Busy, Latched, StorageError
@@ -70,6 +75,10 @@ class MemoryStore:
         self._paused = paused
 
 
+#: Finished items in the snapshot handed to ``on_change`` (the page shows the last 10).
+CHANGE_FINISHED = 10
+
+
 class QueueFull(QueueError):
     """Adding would put more than ``max_items`` items in the queue's waiting list."""
 
@@ -98,6 +107,19 @@ class Queue:
                 item.note = "the server stopped during this item's run; not restarted"
                 store.save(item)
         self.current: str | None = None
+        #: changes so far (a snapshot carries it, so that an older one can be told apart)
+        self.revision = 0
+        #: called with the new snapshot after every change, outside the queue's lock
+        self.on_change: Callable[[QueueSnapshot], None] | None = None
+
+    def _changed(self) -> None:
+        """Tell ``on_change`` (a failure there is logged; the change itself stands)."""
+        if self.on_change is None:
+            return
+        try:
+            self.on_change(self.snapshot(finished=CHANGE_FINISHED))
+        except Exception:
+            log.exception("queue change notification failed")
 
     # -- operations ---------------------------------------------------------------------
     def listing(self) -> list[QueueItem]:
@@ -125,7 +147,9 @@ class Queue:
             ]
             self.store.save_many(out)
             self.items.update((i.id, i) for i in out)
-            return out
+            self.revision += 1
+        self._changed()
+        return out
 
     def _get(self, item_id: str) -> QueueItem:
         item = self.items.get(item_id)
@@ -140,7 +164,9 @@ class Queue:
                 raise QueueError("the item is running; stop the run instead")
             item.move(QueueStatus.REMOVED)
             self.store.save(item)
-            return item
+            self.revision += 1
+        self._changed()
+        return item
 
     def reorder(self, ids: list[str]) -> list[QueueItem]:
         """Put the waiting items in the order of ``ids`` (all waiting items, exactly once)."""
@@ -154,6 +180,8 @@ class Queue:
                 item.position = float(pos)
                 moved.append(item)
             self.store.save_many(moved)
+            self.revision += 1
+        self._changed()
         return self.listing()
 
     def confirm(self, item_id: str, by: str) -> QueueItem:
@@ -166,63 +194,87 @@ class Queue:
             item.move(QueueStatus.CONFIRMED)
             item.confirmed_by = by
             self.store.save(item)
-            return item
+            self.revision += 1
+        self._changed()
+        return item
 
     @property
     def paused(self) -> bool:
         return self.store.paused()
 
     def set_paused(self, paused: bool) -> None:
-        self.store.set_paused(paused)
+        with self._lock:
+            self.store.set_paused(paused)
+            self.revision += 1
+        self._changed()
 
     # -- runner -------------------------------------------------------------------------
     def step(self) -> None:
         """Advance the queue once: finish the current item, start or prepare the next one."""
+        with self._lock:
+            before = self.revision
+            self._finish_current()
+            self._start_next()
+            changed = self.revision != before
+        if changed:
+            self._changed()
+
+    def _finish_current(self) -> None:
+        """The current item is done once the rig is no longer active (lock held)."""
         svc = self.service
         state = svc.machine.state
-        with self._lock:
-            if self.current is not None:
-                item = self.items[self.current]
-                run = svc.run
-                if state in ACTIVE:
-                    return
-                item.move(QueueStatus.DONE)
-                item.outcome = run.state if run and run.run_id == item.run_id else state
-                item.finished_at = time.time()
-                self.store.save(item)
-                self.current = None
-            if self.paused or state in ACTIVE or state is RunState.TRIPPED:
-                return
-            waiting = sorted(
-                (i for i in self.items.values() if i.status in WAITING), key=lambda i: i.position
-            )
-            if not waiting:
-                return
-            head = waiting[0]
-            if head.status is QueueStatus.QUEUED:
-                if not self.auto_confirm:
-                    head.move(QueueStatus.AWAITING_OPERATOR)
-                    self.store.save(head)
-                    return
-                head.move(QueueStatus.CONFIRMED)
-                head.confirmed_by = "auto (simulated rig)"
-            if head.status is not QueueStatus.CONFIRMED:
-                return
-            try:
-                snap = svc.command("start", spec=head.spec, by=f"queue:{head.id}").result(10)
-            except (Busy, Latched):
-                return
-            except (StorageError, ValueError, RuntimeError) as exc:
-                head.move(QueueStatus.DONE)
-                head.outcome = "refused"
-                head.note = str(exc)
+        if self.current is None or state in ACTIVE:
+            return
+        item = self.items[self.current]
+        run = svc.run
+        item.move(QueueStatus.DONE)
+        item.outcome = run.state if run and run.run_id == item.run_id else state
+        item.finished_at = time.time()
+        self.store.save(item)
+        self.current = None
+        self.revision += 1
+
+    def _start_next(self) -> None:
+        """Start (or, on real hardware, put before the operator) the head item (lock held)."""
+        svc = self.service
+        state = svc.machine.state
+        if self.current is not None or self.paused or state in ACTIVE:
+            return
+        if state is RunState.TRIPPED:
+            return
+        waiting = sorted(
+            (i for i in self.items.values() if i.status in WAITING), key=lambda i: i.position
+        )
+        if not waiting:
+            return
+        head = waiting[0]
+        if head.status is QueueStatus.QUEUED:
+            if not self.auto_confirm:
+                head.move(QueueStatus.AWAITING_OPERATOR)
                 self.store.save(head)
+                self.revision += 1
                 return
-            head.move(QueueStatus.RUNNING)
-            head.started_at = time.time()
-            head.run_id = snap.run.run_id if snap.run else None
+            head.move(QueueStatus.CONFIRMED)
+            head.confirmed_by = "auto (simulated rig)"
+        if head.status is not QueueStatus.CONFIRMED:
+            return
+        try:
+            snap = svc.command("start", spec=head.spec, by=f"queue:{head.id}").result(10)
+        except (Busy, Latched):
+            return
+        except (StorageError, ValueError, RuntimeError) as exc:
+            head.move(QueueStatus.DONE)
+            head.outcome = "refused"
+            head.note = str(exc)
             self.store.save(head)
-            self.current = head.id
+            self.revision += 1
+            return
+        head.move(QueueStatus.RUNNING)
+        head.started_at = time.time()
+        head.run_id = snap.run.run_id if snap.run else None
+        self.store.save(head)
+        self.current = head.id
+        self.revision += 1
 
     async def run_forever(self, every_s: float = 0.2) -> None:
         while True:
@@ -235,6 +287,7 @@ class Queue:
     def snapshot(self, finished: int = 50) -> QueueSnapshot:
         """Running and waiting items in queue order, then the ``finished`` most recently
         finished ones in the order they finished (the list stays bounded)."""
+        revision = self.revision  # read first: the items are at least this new
         items = self.listing()
         open_items = [i for i in items if i.status in OPEN]
         ended = [i for i in items if i.status not in OPEN]
@@ -246,4 +299,5 @@ class Queue:
             current=self.current,
             finished_total=len(ended),
             items=open_items + kept,
+            revision=revision,
         )

@@ -78,4 +78,5 @@ def logout(request: Request, st: StateDep, response: Response) -> RoleAnswer:
 
 @router.get("/api/whoami", summary="The caller's role (no token needed)")
 def whoami(st: StateDep, p: Annotated[Principal, Depends(get_principal)]) -> WhoAmI:
-    return WhoAmI(role=_role_name(p.role), auth=st.auth.enabled)
+    name = p.label if p.user is not None else None
+    return WhoAmI(role=_role_name(p.role), auth=st.auth.enabled, name=name)

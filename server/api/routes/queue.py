@@ -16,7 +16,7 @@ from anyio import CapacityLimiter
 from fastapi import APIRouter, HTTPException, Query, status
 from pydantic import BaseModel, Field, ValidationError
 
-from server.api.deps import QueueDep, ServiceDep, Viewer, Who
+from server.api.deps import Operator, QueueDep, ServiceDep, Viewer, Who, signed
 from server.api.errors import excerpt
 from server.model.queue import QueueAdded, QueueError, QueueSnapshot
 from server.runs.manager import RigService
@@ -79,9 +79,9 @@ async def get_queue(
     responses={409: {"description": "the queue is full (HFRR_MAX_QUEUE_ITEMS)"}},
 )
 async def add(
-    body: QueueRequest | list[QueueRequest], q: QueueDep, svc: ServiceDep, who: Who
+    body: QueueRequest | list[QueueRequest], q: QueueDep, svc: ServiceDep, who: Who, p: Operator
 ) -> QueueAdded:
-    specs = _expand(body if isinstance(body, list) else [body])
+    specs = [signed(s, p) for s in _expand(body if isinstance(body, list) else [body])]
 
     def work() -> QueueAdded:
         items = q.add(specs, by=who)

@@ -6,7 +6,7 @@ import asyncio
 
 from fastapi import APIRouter, HTTPException, Request, status
 
-from server.api.deps import ServiceDep, StateDep, Viewer, Who
+from server.api.deps import Operator, ServiceDep, StateDep, Viewer, Who, signed
 from server.api.routes.lab import start_warnings
 from server.devices.rig import RigError
 from server.model.errors import Busy, Latched, StorageError
@@ -63,7 +63,10 @@ def get_rig(st: StateDep, _: Viewer) -> RigSnapshot:
 
 
 @router.post("/rig/start", summary="Start a test (409 when busy or a trip is latched)")
-async def start(spec: TestSpec, svc: ServiceDep, who: Who, request: Request) -> RigSnapshot:
+async def start(
+    spec: TestSpec, svc: ServiceDep, who: Who, p: Operator, request: Request
+) -> RigSnapshot:
+    spec = signed(spec, p)  # the run's operator: the logged-in user unless the spec names one
     warnings = await start_warnings(request, spec)  # calibration policy: 409 on refuse
     snap = await _control(svc, "start", who, spec)
     snap.warnings = warnings or None
