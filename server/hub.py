@@ -4,10 +4,11 @@ The control worker serialises each message once (without ``seq``) and hands the 
 :meth:`Hub.offer_all` on the event loop. Each client's sender task numbers the messages as it
 sends them. For a slow client, the oldest queued ``page``/``heartbeat`` messages are dropped
 (and counted) beyond ``page_capacity``; ``state``, ``trip``, ``cycles`` and ``queue`` messages
-(every message not in :data:`DROPPABLE`) are kept in order. When a ``state`` or ``trip`` message finds more than ``lag_pages`` pages queued (the
-client is behind), those pages are dropped, so that the operator's stop shows at once on
-every screen however far behind it is. A client whose queue passes ``max_entries`` (a dead
-reader) is disconnected; when it reconnects its ``hello`` carries the current state.
+(every message not in :data:`DROPPABLE`) are kept in order. When a ``state`` or ``trip``
+message finds more than ``lag_pages`` pages queued (the client is behind), those pages are
+dropped, so that the operator's stop shows at once on every screen however far behind it is.
+A client whose queue passes ``max_entries`` (a dead reader) is disconnected; when it
+reconnects its ``hello`` carries the current state.
 
 While the operator's stop or abort is handled (:meth:`Hub.hold`), senders pause before their
 next send: the event loop then serves the command first, and the state message it causes
