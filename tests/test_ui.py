@@ -479,9 +479,11 @@ def test_the_page_asks_nothing_outside_localhost(
     has_condition = d.page.query_selector("#f-recipe_condition") is not None
     if has_condition:  # TestSpec.recipe_condition, where the scheduling work added it
         assert d.page.input_value("#f-recipe_condition") == "0"
-    d.page.select_option("#recipe-picker", "preset:table-iii-60hz-250um")  # a paper preset
+    d.page.select_option("#recipe-picker", "recipe:paper-table-iii:15")  # the paper's grid
     assert d.page.input_value("#f-frequency_hz") == "60"
     assert d.page.input_value("#f-amplitude_um") == "250"
+    assert d.page.input_value("#f-recipe") == "paper-table-iii"
+    d.page.select_option("#recipe-picker", "")  # custom: no recipe
     assert d.page.input_value("#f-recipe") == ""
     if has_condition:
         assert d.page.input_value("#f-recipe_condition") == ""

@@ -1,6 +1,7 @@
 // Who is looking: GET /api/whoami gives the role (none, viewer, operator); the login box
 // posts the token to /api/login (the server answers with an HttpOnly cookie, so the token is
 // never kept by the page); the printed URL /login?token=... does the same and lands here.
+// whoami also gives the user's name: the test form's operator (onName).
 
 import { api } from "./api.js";
 
@@ -10,7 +11,9 @@ export class Auth {
   constructor(onRole) {
     this.onRole = onRole;
     this.role = "none";
+    this.name = null;
     this.enabled = true;
+    this.onName = null; // onName(name | null) after every refresh
     this.form = $("login-form");
     this.token = $("login-token");
     this.error = $("login-error");
@@ -26,11 +29,14 @@ export class Auth {
     const res = await api.whoami();
     if (res.ok && res.data) {
       this.enabled = res.data.auth !== false;
+      this.name = res.data.name || null;
       this.set(res.data.role || "none");
     } else {
       this.error.textContent = res.message;
+      this.name = null;
       this.set("none");
     }
+    if (this.onName) this.onName(this.enabled ? this.name : null);
     return this.role;
   }
 
@@ -61,6 +67,7 @@ export class Auth {
     const badge = $("role-badge");
     badge.dataset.role = role;
     badge.textContent = !this.enabled ? "no access control" : role === "none" ? "not logged in" : role;
+    badge.title = this.name && role !== "none" ? `logged in as ${this.name}` : "";
     this.form.hidden = role === "operator" || !this.enabled;
     this.logoutButton.hidden = role === "none" || !this.enabled;
     $("viewer-note").hidden = role !== "viewer";

@@ -7,6 +7,24 @@
 // name the field and are shown on it by showServerErrors()). Booleans are checkboxes; a
 // nullable object (the operator's start checklist) is a group with a "give" checkbox: while
 // it is unchecked the group is sent as null and its fields are not checked.
+//
+// The amplitude's bound follows the travel limit (the server refuses a travel limit that is
+// not more than 1.05 × the amplitude): its hint says the largest amplitude the current limit
+// allows, and a refusal is shown on the field the operator typed last of the two, in words.
+// The operator's name comes from the login (setOperator), read-only while access control is
+// on.
+
+/** The travel limit must exceed this multiple of the amplitude (server/spec.py). */
+export const TRAVEL_MARGIN = 1.05;
+const AMPLITUDE = "amplitude_um";
+const TRAVEL = "limits.travel_limit_um";
+
+/** The largest amplitude (µm, one decimal) that a travel limit (µm) allows. */
+export function maxAmplitudeFor(travel) {
+  let a = Math.floor((travel / TRAVEL_MARGIN) * 10) / 10;
+  if (a * TRAVEL_MARGIN >= travel) a = Math.round((a - 0.1) * 10) / 10;
+  return a;
+}
 
 import { el, labelOf, num, unitOf } from "./format.js";
 
@@ -14,16 +32,6 @@ import { el, labelOf, num, unitOf } from "./format.js";
 const CROSS_RULES = [
   (v) =>
     v.controller === "off" ? { path: "controller", message: "controller 'off' cannot run a test" } : null,
-  (v) => {
-    const travel = v.limits && v.limits.travel_limit_um;
-    if (typeof travel === "number" && typeof v.amplitude_um === "number" && travel <= 1.05 * v.amplitude_um) {
-      return {
-        path: "limits.travel_limit_um",
-        message: `travel limit must exceed 1.05 × amplitude (${num(1.05 * v.amplitude_um)} µm)`,
-      };
-    }
-    return null;
-  },
   (v) =>
     v.controller === "open-loop" && (v.voltage_amplitude_v === null || v.voltage_amplitude_v === undefined)
       ? { path: "voltage_amplitude_v", message: "the open-loop controller needs a drive amplitude" }
@@ -96,9 +104,24 @@ function boundsText(f) {
 }
 
 /** Fields the operator fills first (always shown), and fields the form never shows. */
-const SAMPLE = new Set(["sample_label", "specimen_ball", "specimen_disc", "notes"]);
+const SAMPLE = new Set(["operator", "sample_label", "specimen_ball", "specimen_disc", "notes"]);
 const HIDDEN = new Set(["standard_method", "non_standard_reason"]);
 const LABEL_PATHS = new Set(["operator", "specimen_label", "recipe", "recipe_condition"]);
+
+/** The server's travel-limit refusal ("limits.travel_limit_um (1000.0) must exceed 1.05 x
+ * amplitude_um (1000.0)") as words for the amplitude field, or null for another message. */
+function travelRefusal(msg) {
+  const m = /^limits\.travel_limit_um \(([\d.eE+-]+)\) must exceed 1\.05 x amplitude_um \(([\d.eE+-]+)\)/.exec(msg);
+  return m ? amplitudeMessage(Number(m[2]), Number(m[1])) : null;
+}
+
+function amplitudeMessage(amplitude, travel) {
+  return `Amplitude ${num(amplitude)} µm is too large for the ${num(travel)} µm travel limit: at most ${num(maxAmplitudeFor(travel))} µm (the limit must be more than 1.05 × the amplitude). Lower the amplitude, or raise the travel limit under Advanced.`;
+}
+
+function travelMessage(amplitude, travel) {
+  return `Travel limit ${num(travel)} µm is too small for the ${num(amplitude)} µm amplitude: it must be more than ${num(TRAVEL_MARGIN * amplitude)} µm (1.05 × the amplitude).`;
+}
 
 export class SpecForm {
   constructor(container, onChange) {
@@ -107,6 +130,22 @@ export class SpecForm {
     this.fields = new Map(); // path -> {f, input, error, group}
     this.optional = new Map(); // path of a nullable group -> its "give" checkbox
     this.formError = document.getElementById("form-error");
+    this.lastTyped = AMPLITUDE; // of the amplitude and the travel limit, the one typed last
+    this.operatorName = null; // from the login (null: typed, no access control)
+  }
+
+  /** The operator's name from the login: the field shows it, read-only (null: editable). */
+  setOperator(name) {
+    this.operatorName = name || null;
+    this.applyOperator();
+  }
+
+  applyOperator() {
+    const entry = this.fields.get("operator");
+    if (!entry) return;
+    entry.input.readOnly = this.operatorName !== null;
+    if (this.operatorName !== null) entry.input.value = this.operatorName;
+    if (entry.hint) entry.hint.textContent = this.operatorName !== null ? "from your login" : "your name";
   }
 
   build(schema) {
@@ -146,6 +185,42 @@ export class SpecForm {
       this.advanced,
     );
     this.baseline = null;
+    this.applyOperator();
+    this.updateAmplitudeHint();
+  }
+
+  /** The amplitude's hint with the bound the current travel limit sets. */
+  updateAmplitudeHint() {
+    const amp = this.fields.get(AMPLITUDE);
+    const travel = this.travelValue();
+    if (!amp || !amp.hint || travel === null) return;
+    const max = Math.min(amp.f.max ?? Infinity, maxAmplitudeFor(travel));
+    amp.hint.textContent = `> 0, ≤ ${num(max)} µm with the ${num(travel)} µm travel limit · ${amp.f.description}`;
+    amp.hint.dataset.max = String(max);
+  }
+
+  /** The travel limit typed (µm), or null when it is not a number. */
+  travelValue() {
+    const entry = this.fields.get(TRAVEL);
+    const v = entry ? Number(entry.input.value) : NaN;
+    return entry && entry.input.value.trim() !== "" && Number.isFinite(v) && v > 0 ? v : null;
+  }
+
+  amplitudeValue() {
+    const entry = this.fields.get(AMPLITUDE);
+    const v = entry ? Number(entry.input.value) : NaN;
+    return entry && entry.input.value.trim() !== "" && Number.isFinite(v) ? v : null;
+  }
+
+  /** The travel rule on the field typed last: a message, or "" when the pair is fine. */
+  travelRule(path) {
+    const a = this.amplitudeValue();
+    const travel = this.travelValue();
+    if (a === null || travel === null || travel > TRAVEL_MARGIN * a) return "";
+    const onTravel = this.lastTyped === TRAVEL;
+    if (path === AMPLITUDE && !onTravel) return amplitudeMessage(a, travel);
+    if (path === TRAVEL && onTravel) return travelMessage(a, travel);
+    return "";
   }
 
   /** Remember the method's values: an engineering field changed from them marks the test. */
@@ -258,21 +333,28 @@ export class SpecForm {
     const error = el("span", { class: "field-error", id: `${id}-error`, role: "alert" });
     input.setAttribute("aria-describedby", error.id);
     const hint = [boundsText(f), f.description].filter(Boolean).join(" · ");
+    const hintNode = hint || f.path === "operator" ? el("small", { class: "hint", id: `${id}-hint`, text: hint }) : null;
     const row = el(
       "div",
       { class: `field kind-${f.kind}`, dataset: { path: f.path } },
       el("label", { for: id, title: f.description || undefined }, f.label, f.unit ? el("span", { class: "unit", text: ` (${f.unit})` }) : null),
       input,
-      hint ? el("small", { class: "hint", text: hint }) : null,
+      hintNode,
       error,
     );
-    const entry = { f, input, error, row };
+    const entry = { f, input, error, row, hint: hintNode };
     this.fields.set(f.path, entry);
     const live = () => {
       const give = entry.group ? this.optional.get(entry.group) : null;
       if (give && !give.checked) {
         give.checked = true; // editing a field of an optional group gives the group
         give.dispatchEvent(new Event("change"));
+      }
+      if (f.path === AMPLITUDE || f.path === TRAVEL) {
+        this.lastTyped = f.path;
+        this.updateAmplitudeHint();
+        const other = this.fields.get(f.path === AMPLITUDE ? TRAVEL : AMPLITUDE);
+        if (other) this.check(other); // its travel message, if any, moves to this field
       }
       this.check(entry);
       this.formError.textContent = "";
@@ -290,7 +372,11 @@ export class SpecForm {
       this.mark(entry, "");
       return { ok: true, value: null };
     }
-    const res = this.parse(entry);
+    let res = this.parse(entry);
+    if (res.ok && (entry.f.path === AMPLITUDE || entry.f.path === TRAVEL)) {
+      const message = this.travelRule(entry.f.path);
+      if (message) res = { ok: false, message };
+    }
     this.mark(entry, res.ok ? "" : res.message);
     return res;
   }
@@ -414,8 +500,10 @@ export class SpecForm {
     const loose = [];
     for (const d of items) {
       const loc = (d.loc || []).filter((p) => p !== "body").join(".");
-      const msg = String(d.msg || "").replace(/^Value error, /, "");
-      const named = this.fields.get(loc) || [...this.fields.values()].find((e) => msg.startsWith(e.f.path));
+      let msg = String(d.msg || "").replace(/^Value error, /, "");
+      const travel = travelRefusal(msg);
+      if (travel) msg = travel; // said on the amplitude, the field the operator types
+      const named = travel ? this.fields.get(AMPLITUDE) : this.fields.get(loc) || [...this.fields.values()].find((e) => msg.startsWith(e.f.path));
       if (named) {
         this.mark(named, msg);
         this.reveal(named);
@@ -434,6 +522,7 @@ export class SpecForm {
     } else {
       entry.input.value = value === null || value === undefined ? "" : String(value);
     }
+    if (path === TRAVEL) this.updateAmplitudeHint();
     this.check(entry);
   }
 

@@ -143,6 +143,42 @@ const REASONS = {
   acknowledged: () => "Trip acknowledged",
 };
 
+/** Names a person reads for the field and figure keys the server sends. */
+const WORDS = {
+  frequency_hz: "frequency",
+  amplitude_um: "amplitude",
+  normal_force_n: "normal force",
+  duration_s: "duration",
+  fluid_temperature_c: "fluid temperature",
+  fluid_volume_ml: "fluid volume",
+  travel_limit_um: "travel limit",
+  friction_coefficient: "friction coefficient",
+  friction_mu_limit: "friction cut-off",
+  friction_mu_hold_s: "friction cut-off hold time",
+  friction_mu_spike: "friction spike limit",
+  above_for_s: "time above",
+  rel_amplitude_error: "amplitude error",
+  sample_label: "sample",
+  specimen_label: "specimen",
+  specimen_ball: "ball",
+  specimen_disc: "disc",
+  recipe_condition: "recipe condition",
+  thd: "THD",
+  mwsd_um: "MWSD",
+};
+
+/** A key ("fluid_temperature_c") as words ("fluid temperature"). */
+export function words(key) {
+  if (WORDS[key]) return WORDS[key];
+  return labelOf(String(key)).toLowerCase();
+}
+
+/** A server sentence with snake_case keys in it ("frequency_hz: no sample …", "not checked:
+ * amplitude_um, fluid_volume_ml") with each key said in words. */
+export function plainText(text) {
+  return String(text || "").replace(/\b[a-z][a-z0-9]*(?:_[a-z0-9]+)+\b/g, (k) => words(k));
+}
+
 /** A reason code ("travel", "friction_cutoff", …) and its values as a sentence. */
 export function reasonText(reason, values) {
   if (!reason) return "";

@@ -5,7 +5,7 @@
 // says "run log not available" and stays empty.
 
 import { api, runLinks } from "./api.js";
-import { duration, el, num, reasonText, when, withUnit } from "./format.js";
+import { duration, el, num, plainText, reasonText, unitOf, when, withUnit, words } from "./format.js";
 import { renderBathPlot, renderRunPlots } from "./plots.js";
 import { conformanceCell, renderRunResults, resultCell } from "./results.js";
 import { controlBlock, summaryBlock } from "./summary.js";
@@ -274,7 +274,7 @@ export class HistoryPanel {
     $("run-view-events").replaceChildren(
       ...events.slice(-500).map((e) => {
         const d = e.data || e;
-        const what = d.type === "state" ? `${d.previous} → ${d.state}` : d.type === "centring" ? centringText(d.values || {}) : d.action || d.type || e.type;
+        const what = d.type === "state" ? `${d.previous} → ${d.state}` : d.type === "centring" ? centringText(d.values || {}) : eventText(d, e);
         const why = d.reason ? ` (${reasonText(d.reason, d.values)})` : "";
         return el("li", { text: `${when(e.at || d.at)}  ${what}${why}${d.by || e.by ? ` by ${d.by || e.by}` : ""}` });
       }),
@@ -300,8 +300,33 @@ function keyValues(title, obj) {
     "dl",
     { class: "kv" },
     el("div", { class: "kv-title", text: title }),
-    ...entries.map(([k, v]) => el("div", {}, el("dt", { text: k }), el("dd", { text: typeof v === "number" ? num(v, 5) : String(v) }))),
+    ...entries.map(([k, v]) => el("div", { dataset: { key: k } }, el("dt", { text: words(k) }), el("dd", { text: typeof v === "number" ? withUnit(v, unitOf(k), 5) : String(v) }))),
   );
+}
+
+const ACTIONS = {
+  start: "start asked",
+  stop: "stop asked",
+  abort: "abort asked",
+  acknowledge: "trip acknowledged",
+  result: "result entered",
+  delete_run: "run deleted",
+  queue_add: "added to the queue",
+  queue_reorder: "queue reordered",
+  queue_remove: "removed from the queue",
+  queue_confirm: "specimens mounted (queue item confirmed)",
+  queue_pause: "queue paused",
+  queue_resume: "queue resumed",
+};
+
+/** An event other than a state change or centring, in words. */
+function eventText(d, e) {
+  if (d.type === "action" || d.action) return ACTIONS[d.action] || plainText(d.action);
+  if (d.type === "trip") return "trip";
+  if (d.type === "link") return d.ok ? "rig link back" : `rig link silent${d.silent_s ? ` for ${num(d.silent_s)} s` : ""}`;
+  if (d.type === "storage_error") return `storage error: ${d.message || ""}`;
+  if (d.type === "retention") return d.action === "drop" ? "full-rate samples removed (retention)" : `full-rate samples thinned to 1 in ${d.factor} (retention)`;
+  return plainText(d.type || e.type || "event");
 }
 
 /** The centring move before the drive, in words. */

@@ -40,13 +40,12 @@ const link = new LiveLink({
       case "hello":
         status.onHello(msg);
         plots.setRun(msg.run);
-        queue.refresh();
+        queue.refresh(); // catch up on changes made while this page was not connected
         if (msg.role && msg.role !== auth.role) auth.refresh();
         break;
       case "state":
         status.setState(msg.state, msg.run);
         plots.setRun(msg.run);
-        queue.refresh(); // a queued test started or ended
         if (TERMINAL.has(msg.state.state) && history.available !== false) history.refresh();
         break;
       case "page":
@@ -62,6 +61,9 @@ const link = new LiveLink({
       case "heartbeat":
         status.onHeartbeat(msg);
         break;
+      case "queue": // any change of the queue, from any screen or the runner
+        queue.onMessage(msg.queue);
+        break;
       default:
         return;
     }
@@ -74,6 +76,7 @@ const link = new LiveLink({
 });
 
 const auth = new Auth(onRole);
+auth.onName = (name) => form.setOperator(name); // the run's operator is the logged-in user
 
 function isOperator() {
   return auth.role === "operator";

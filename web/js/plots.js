@@ -215,18 +215,21 @@ function bathRange(lo, hi, setpoint, band) {
 
 function scopeTraces(t, position, voltage, friction) {
   return [
-    { type: "scatter", mode: "lines", x: t, y: position, line: { color: C.pos, width: 1.5 }, name: "position" },
-    { type: "scatter", mode: "lines", x: t, y: voltage, yaxis: "y2", line: { color: C.volt, width: 1 }, name: "voltage" },
-    { type: "scatter", mode: "lines", x: position, y: friction, xaxis: "x2", yaxis: "y3", line: { color: C.loop, width: 1.2 }, name: "loop" },
+    { type: "scatter", mode: "lines", x: t, y: position, line: { color: C.pos, width: 1.5 }, name: "position (µm, left axis)" },
+    { type: "scatter", mode: "lines", x: t, y: voltage, yaxis: "y2", line: { color: C.volt, width: 1 }, name: "drive voltage (V, right axis)" },
+    { type: "scatter", mode: "lines", x: position, y: friction, xaxis: "x2", yaxis: "y3", line: { color: C.loop, width: 1.2 }, name: "friction loop: friction vs position" },
   ];
 }
 
-/** The scope: waveform (+ drive voltage) on the left, friction loop on the right. */
+/** The scope: waveform (+ drive voltage) on the left, friction loop on the right; a legend
+ * above both names each trace and its axis. */
 function scopeLayout(revision, windowMs, lim, vlim, flim) {
   return baseLayout({
     height: 260,
     datarevision: revision,
-    margin: { l: 56, r: 16, t: 10, b: 36 },
+    margin: { l: 56, r: 16, t: 26, b: 36 },
+    showlegend: true,
+    legend: { orientation: "h", x: 0, xanchor: "left", y: 1, yanchor: "bottom", font: FONT, itemclick: false, itemdoubleclick: false },
     xaxis: axis("time (ms, 0 = now)", { domain: [0, 0.55], range: windowMs ? [-windowMs, 0] : undefined, anchor: "y" }),
     yaxis: axis("position (µm)", { range: lim ? [-lim, lim] : undefined, anchor: "x", zeroline: true }),
     yaxis2: axis("voltage (V)", { overlaying: "y", side: "right", anchor: "x", showgrid: false, range: vlim ? [-vlim, vlim] : undefined }),

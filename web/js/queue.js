@@ -3,9 +3,12 @@
 // id in the new order), remove, and "specimens mounted" (confirm) for an item awaiting the
 // operator. Adding comes from the test form (main.js: add()).
 //
-// * Refreshed on websocket state messages (main.js calls refresh()) and every POLL_MS while
-//   the page is visible; one request at a time, and a reply older than the last one shown is
-//   dropped (a slow poll never undoes a move).
+// * Live over the websocket: every change on the server (from any screen, the CLI or the
+//   runner starting and finishing items) arrives as a "queue" message with the whole
+//   snapshot (main.js calls onMessage()); there is no polling. GET /api/queue is asked once
+//   on login and after each (re)connection (the hello), to catch up. Every snapshot carries
+//   the queue's revision: one older than the one shown is dropped, so a late reply never
+//   undoes a newer change.
 // * The DOM is rebuilt only when something shown changed, and stays bounded whatever the
 //   server keeps: at most MAX_WAITING waiting and MAX_FINISHED finished items (newest first).
 // * Changes are the operator's: for a viewer every control is disabled, and the actions
@@ -14,8 +17,6 @@
 import { api } from "./api.js";
 import { duration, el, num } from "./format.js";
 
-const POLL_MS = 3000;
-const FOLLOW_UP_MS = 500; // after a change: the runner acts on it within its 0.2 s step
 const MAX_WAITING = 100;
 const MAX_FINISHED = 10;
 const WAITING = new Set(["queued", "awaiting_operator", "confirmed"]);
@@ -70,10 +71,10 @@ export class QueuePanel {
     this.snapshot = null;
     this.seq = 0; // requests issued
     this.applied = 0; // seq of the reply shown
+    this.revision = -1; // revision of the snapshot shown
     this.inflight = false;
     this.again = false;
     this.busy = false; // a change is on its way
-    this.timer = null;
     this.key = "";
     this.pauseButton.addEventListener("click", () => this.togglePause());
     for (const list of [this.list, this.doneList]) list.addEventListener("click", (ev) => this.onClick(ev));
@@ -84,19 +85,18 @@ export class QueuePanel {
     this.render();
   }
 
-  /** Poll every POLL_MS (skipped while the page is hidden) and refresh now. */
+  /** Fetch the queue once (login); later changes come over the websocket. */
   start() {
-    if (this.timer === null) {
-      this.timer = setInterval(() => {
-        if (!document.hidden) this.refresh();
-      }, POLL_MS);
-    }
     this.refresh();
   }
 
   stop() {
-    clearInterval(this.timer);
-    this.timer = null;
+    this.revision = -1; // a new login starts afresh
+  }
+
+  /** A websocket "queue" message's snapshot. */
+  onMessage(snapshot) {
+    this.apply({ ok: true, status: 200, data: snapshot }, this.seq);
   }
 
   /** Fetch the queue; a call while one is in flight makes it fetch once more at the end. */
@@ -118,7 +118,8 @@ export class QueuePanel {
   }
 
   apply(res, seq) {
-    if (seq < this.applied) return; // a newer reply is already shown
+    const revisioned = res.ok && res.data && typeof res.data.revision === "number";
+    if (!revisioned && seq < this.applied) return; // a newer reply is already shown
     if (!res.ok) {
       if (res.status === 404 || res.status === 503) {
         this.panel.dataset.queue = "unavailable";
@@ -133,7 +134,10 @@ export class QueuePanel {
       return;
     }
     if (!res.data || !Array.isArray(res.data.items)) return;
-    this.applied = seq;
+    const rev = typeof res.data.revision === "number" ? res.data.revision : null;
+    if (rev !== null && rev < this.revision) return; // older than the snapshot shown
+    if (rev !== null) this.revision = rev;
+    this.applied = Math.max(this.applied, seq);
     this.panel.dataset.queue = "available";
     this.snapshot = res.data;
     this.render();
@@ -158,8 +162,7 @@ export class QueuePanel {
       const res = await call();
       if (res.ok) {
         this.note(`${name}: ok`, "ok");
-        this.apply(res, seq);
-        setTimeout(() => this.refresh(), FOLLOW_UP_MS); // the runner's answer (started, awaiting)
+        this.apply(res, seq); // the runner's answer (started, awaiting) comes as a message
       } else {
         this.note(`${name} refused: ${res.message}`, "error");
         this.refresh();
@@ -231,7 +234,7 @@ export class QueuePanel {
       waiting.length,
       finished.length,
     ]);
-    if (key === this.key) return; // polled every few seconds: touch the DOM only on a change
+    if (key === this.key) return; // touch the DOM only when something shown changed
     this.key = key;
 
     this.panel.dataset.paused = String(Boolean(snap.paused));

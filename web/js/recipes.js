@@ -1,6 +1,8 @@
 // The recipe picker: built-in recipes (GET /api/recipes) and the paper's presets
 // (GET /api/presets) fill the form's set points; the recipe's notes and its unconfirmed
 // values are shown next to it (they are editable defaults, never hard-wired limits).
+// Each test is offered once: a preset whose set points a recipe condition already has (the
+// Table III grid is also the "paper-table-iii" recipe) is left out, the recipe kept.
 
 import { api } from "./api.js";
 import { el, labelOf, valuesText } from "./format.js";
@@ -15,6 +17,11 @@ function plainPaths(paths) {
     return parts.includes("tolerances") ? `${last} tolerance` : last;
   });
   return [...new Set(words)].join(", ");
+}
+
+/** "50|200|6" for a spec's frequency, amplitude and normal force (what makes a test the same). */
+function setPointKey(spec) {
+  return ["frequency_hz", "amplitude_um", "normal_force_n"].map((k) => Number(spec[k])).join("|");
 }
 
 export class RecipePicker {
@@ -40,20 +47,29 @@ export class RecipePicker {
           const spec = Object.fromEntries(SET_POINTS.filter((k) => c[k] !== undefined).map((k) => [k, c[k]]));
           spec.recipe = r.name;
           spec.recipe_condition = i; // ignored by a form whose schema has no such field
-          this.choices.set(key, { spec, recipe: r, condition: c });
-          group.append(el("option", { value: key, text: c.label || `${r.name} #${i + 1}` }));
+          const option = el("option", { value: key, text: c.label || `${r.name} #${i + 1}` });
+          this.choices.set(key, { spec, recipe: r, condition: c, option });
+          group.append(option);
         });
         this.select.append(group);
       }
     }
+    const offered = new Map([...this.choices.values()].map((c) => [setPointKey(c.spec), c]));
     if (presets.ok && Array.isArray(presets.data)) {
-      const group = el("optgroup", { label: "Paper presets (Tables III / IV)" });
       for (const p of presets.data) {
+        const same = offered.get(setPointKey(p.spec || {}));
+        const name = String(p.title || p.name).split(":")[0];
+        // the recipe's option says what else the test is known as (e.g. the Table IV tuning point)
+        if (same && !same.recipe.title.includes(name)) same.option.textContent += ` · ${name}`;
+      }
+      const fresh = presets.data.filter((p) => !offered.has(setPointKey(p.spec || {})));
+      const group = el("optgroup", { label: fresh.length === 1 ? "Paper preset" : "Paper presets" });
+      for (const p of fresh) {
         const key = `preset:${p.name}`;
         this.choices.set(key, { spec: { ...p.spec, recipe: null, recipe_condition: null }, preset: p });
         group.append(el("option", { value: key, text: p.title || p.name }));
       }
-      this.select.append(group);
+      if (fresh.length) this.select.append(group);
     }
     if (!recipes.ok && !presets.ok) this.info.textContent = `recipes unavailable (${recipes.message})`;
   }

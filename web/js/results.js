@@ -13,7 +13,7 @@
 // resultCell() / conformanceCell() are the compact forms for the history table.
 
 import { api, fieldErrors } from "./api.js";
-import { el, num } from "./format.js";
+import { el, num, plainText, words } from "./format.js";
 
 const FIELDS = [
   { name: "scar_x_um", label: "Scar x (across the stroke)", unit: "µm", xmin: 0, xmax: 2000, required: true },
@@ -339,7 +339,7 @@ export function resultDisplay(r) {
           "p",
           { id: "result-not-standard", class: "not-standard" },
           el("b", { text: "Not a standard result: " }),
-          r.reason || "the run did not follow a standard method as written",
+          plainText(r.reason) || "the run did not follow a standard method as written",
           ". No pass/fail is given.",
         )
       : el("ul", { id: "result-verdicts", class: "verdicts" }, ...verdicts),
@@ -352,7 +352,7 @@ export function resultDisplay(r) {
           ),
         )
       : null,
-    (r.warnings || []).length ? el("ul", { class: "result-warnings" }, ...r.warnings.map((w) => el("li", { text: `⚠ ${w}` }))) : null,
+    (r.warnings || []).length ? el("ul", { class: "result-warnings" }, ...r.warnings.map((w) => el("li", { text: `⚠ ${plainText(w)}` }))) : null,
     el("p", {
       class: "muted small",
       text:
@@ -399,12 +399,12 @@ export function conformanceDisplay(conf, run) {
     el(
       "tr",
       { dataset: { parameter: p.parameter, status: p.status } },
-      el("td", { class: "mono", text: p.parameter }),
+      el("td", { text: words(p.parameter) }),
       el("td", { text: band(p) }),
       el("td", { text: observed(p) }),
       el("td", { text: p.share_in_band !== null && p.share_in_band !== undefined ? `${(100 * p.share_in_band).toFixed(1)} %` : "—" }),
       el("td", {}, el("span", { class: `pstatus pstatus-${p.status}`, text: PARAM_STATUS[p.status] || p.status })),
-      el("td", { class: "small muted", text: p.note || "" }),
+      el("td", { class: "small muted", text: plainText(p.note) }),
     ),
   );
   return el(
@@ -425,7 +425,7 @@ export function conformanceDisplay(conf, run) {
       el("thead", {}, el("tr", {}, ...["parameter", "band", "observed", "in band", "status", "note"].map((h) => el("th", { text: h })))),
       el("tbody", {}, ...rows),
     ),
-    (conf.notes || []).length ? el("ul", { class: "conf-notes small muted" }, ...conf.notes.map((n) => el("li", { text: n }))) : null,
+    (conf.notes || []).length ? el("ul", { class: "conf-notes small muted" }, ...conf.notes.map((n) => el("li", { text: plainText(n) }))) : null,
   );
 }
 
@@ -465,14 +465,15 @@ export function renderRunResults(box, run, { operator, onSaved }) {
   box.replaceChildren(resultBox, confBox);
 }
 
-/** History table: "WS1.4 418 µm" and a chip per spec limit (✓ / ✗, ≈ within R). */
+/** History table: "WS1.4 418 µm" and a chip per spec limit ("EN 590 passes", "(near the
+ * limit)" within the reproducibility R of it). */
 export function resultCell(r) {
   if (!r) return el("span", { class: "muted", text: "—" });
   const chips = (r.verdicts || []).map((v) =>
     el("span", {
       class: `chip ${v.passes ? "chip-pass" : "chip-fail"}${v.within_reproducibility ? " chip-near" : ""}`,
       title: v.text,
-      text: `${SHORT_SPEC[v.spec] || v.spec} ${v.passes ? "✓" : "✗"}${v.within_reproducibility ? "≈" : ""}`,
+      text: `${SHORT_SPEC[v.spec] || v.spec} ${v.passes ? "passes" : "fails"}${v.within_reproducibility ? " (near the limit)" : ""}`,
     }),
   );
   const verdictWords = r.standard_result === false

@@ -4,12 +4,20 @@
 // "unauthorised" (the server refused the socket: log in), "stale" (open, but no heartbeat
 // for more than 3 s), "tripped" (a trip is latched), "fault" (the rig link or the control
 // worker is down), "connected".
+//
+// While the server is not heard from (disconnected, stale, unauthorised) the header's state,
+// phase, elapsed and time left are the last known ones: they are greyed and say how long ago
+// they were seen. The rig's pace (overruns), link counters and the live pages dropped for
+// slow screens are in the Diagnostics panel, in words; the header only points to it.
 
-import { duration, el, labelOf, num, reasonText, unitOf, valuesText, when, withUnit } from "./format.js";
+import { duration, el, num, reasonText, unitOf, when, withUnit, words } from "./format.js";
+import { diagnosticsRows } from "./diagnostics.js";
 import { summaryBlock } from "./summary.js";
 
 const $ = (id) => document.getElementById(id);
 const ACTIVE = new Set(["heating", "stabilising", "starting", "running"]);
+const UNHEARD = new Set(["disconnected", "stale", "unauthorised"]);
+const LAST_KNOWN = ["rig-state", "hdr-phase", "hdr-elapsed", "hdr-remaining", "phase"];
 const PHASES = {
   heating: "heating the bath",
   stabilising: "stabilising (bath in band)",
@@ -31,6 +39,13 @@ export class StatusPanel {
     this.slowSource = null; // () => the newest slow row (the live plots keep it)
     this.leftAt = null; // {left: s, at: ms}: the run's time_left_s when it arrived
     this.summaryKey = "";
+    this.lastSeenAt = null; // Date.now() of the server's last hello, state, cycle or heartbeat
+    this.rigKind = null; // "sim" or "serial" (from the hello)
+    this.diagKey = "";
+  }
+
+  seen() {
+    this.lastSeenAt = Date.now();
   }
 
   get stateName() {
@@ -76,17 +91,21 @@ export class StatusPanel {
   }
 
   onHello(msg) {
+    this.seen();
+    this.rigKind = msg.rig ? msg.rig.kind : null;
     this.rigHealth = msg.rig ? msg.rig.health : null;
     this.latest = msg.latest || null;
     this.setState(msg.state, msg.run);
   }
 
   onHeartbeat(msg) {
+    this.seen();
     this.rigHealth = { ...msg.health, dropped_pages: msg.dropped_pages };
     this.renderHealth();
   }
 
   setState(state, run) {
+    this.seen();
     this.state = state;
     if (run !== undefined) this.run = run;
     if (state && state.state === "tripped") {
@@ -104,6 +123,7 @@ export class StatusPanel {
   }
 
   onCycle(msg) {
+    this.seen();
     this.latest = msg.metrics;
   }
 
@@ -120,7 +140,8 @@ export class StatusPanel {
     const dl = $("trip-values");
     dl.replaceChildren();
     for (const [k, v] of Object.entries(trip.values || {})) {
-      dl.append(el("div", {}, el("dt", { text: labelOf(k) }), el("dd", { text: typeof v === "number" ? withUnit(v, unitOf(k), 5) : String(v) })));
+      const name = words(k);
+      dl.append(el("div", {}, el("dt", { text: name.charAt(0).toUpperCase() + name.slice(1) }), el("dd", { text: typeof v === "number" ? withUnit(v, unitOf(k), 5) : String(v) })));
     }
   }
 
@@ -152,16 +173,75 @@ export class StatusPanel {
     const h = this.rigHealth;
     const l = this.link;
     const parts = [];
+    const unheard = UNHEARD.has(kind) && this.lastSeenAt !== null;
     if (l.phase === "open" && l.heartbeatAgeMs !== null && l.heartbeatAgeMs !== undefined) {
       parts.push(`heartbeat ${(l.heartbeatAgeMs / 1000).toFixed(1)} s ago`);
     }
     if (h) {
-      parts.push(`rig ${h.connected ? "connected" : "not connected"}`);
-      if (h.driving) parts.push("driving");
-      if (h.overruns) parts.push(`${h.overruns} overruns`);
-      if (h.dropped_pages) parts.push(`${h.dropped_pages} pages dropped`);
+      const rig = [`rig ${h.connected ? "connected" : "not connected"}`, h.driving ? "driving" : null].filter(Boolean).join(" · ");
+      parts.push(unheard ? `last known: ${rig}` : rig);
     }
-    $("link-detail").textContent = parts.join(" · ");
+    const detail = $("link-detail");
+    const notes = h ? (h.overruns || 0) + (h.dropped_pages || 0) : 0;
+    const line = parts.join(" · ");
+    if (detail.dataset.text !== line || detail.dataset.notes !== String(notes)) {
+      detail.dataset.text = line;
+      detail.dataset.notes = String(notes);
+      const link = notes ? el("a", { href: "#diagnostics", id: "diag-link", text: "see Diagnostics", onclick: () => this.openDiagnostics() }) : null;
+      detail.replaceChildren(line, link ? " · " : "", link || "");
+    }
+    this.renderLastKnown(unheard);
+    this.renderDiagnostics();
+  }
+
+  openDiagnostics() {
+    const box = document.getElementById("diagnostics-details");
+    if (box) box.open = true;
+  }
+
+  /** Grey the header's state and run figures with their age while the server is unheard. */
+  renderLastKnown(unheard) {
+    const box = $("rig-state");
+    let age = document.getElementById("rig-state-age");
+    if (!age) {
+      age = el("span", { id: "rig-state-age", class: "state-age" });
+      box.append(age);
+    }
+    const secs = unheard ? Math.max(0, Math.round((Date.now() - this.lastSeenAt) / 1000)) : null;
+    const text = unheard ? ` · last seen ${secs < 90 ? `${secs} s` : duration(secs)} ago` : "";
+    if (age.textContent !== text) age.textContent = text;
+    box.title = unheard ? "the last state the server reported; it is not answering now" : "";
+    for (const id of LAST_KNOWN) {
+      const node = document.getElementById(id);
+      if (!node || (node.dataset.lastKnown === "true") === unheard) continue;
+      if (unheard) node.dataset.lastKnown = "true";
+      else delete node.dataset.lastKnown;
+      node.style.opacity = unheard ? "0.55" : "";
+      node.style.filter = unheard ? "grayscale(1)" : "";
+    }
+  }
+
+  /** The Diagnostics panel: what each count means, rewritten only when a value changed. */
+  renderDiagnostics() {
+    const list = document.getElementById("diag-list");
+    if (!list) return;
+    const rows = diagnosticsRows(this.rigKind, this.rigHealth, this.link);
+    const key = JSON.stringify(rows.map((r) => [r.key, r.value]));
+    if (key === this.diagKey) return;
+    this.diagKey = key;
+    list.replaceChildren(
+      ...rows.map((r) =>
+        el(
+          "div",
+          { dataset: { key: r.key, value: String(r.count ?? "") }, class: r.count ? "diag-row diag-nonzero" : "diag-row" },
+          el("dt", { text: r.label }),
+          el("dd", {}, el("b", { class: "mono diag-value", text: r.value }), el("span", { class: "diag-means", text: ` ${r.means}` })),
+        ),
+      ),
+    );
+    const badge = document.getElementById("diag-badge");
+    const n = rows.filter((r) => r.count).length;
+    if (badge) badge.textContent = n ? `${n} to look at` : "all clear";
   }
 
   renderState() {
