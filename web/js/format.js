@@ -167,6 +167,13 @@ const WORDS = {
   mwsd_um: "MWSD",
 };
 
+const CONTROLLERS = { dac: "DAC", pi: "PI", pr: "PR", "open-loop": "open loop", off: "off" };
+
+/** A controller kind ("dac", "open-loop") as its name ("DAC", "open loop"). */
+export function controllerText(kind) {
+  return CONTROLLERS[kind] || String(kind || "");
+}
+
 /** A key ("fluid_temperature_c") as words ("fluid temperature"). */
 export function words(key) {
   if (WORDS[key]) return WORDS[key];

@@ -5,7 +5,7 @@
 // says "run log not available" and stays empty.
 
 import { api, runLinks } from "./api.js";
-import { duration, el, num, plainText, reasonText, unitOf, when, withUnit, words } from "./format.js";
+import { controllerText, duration, el, num, plainText, reasonText, unitOf, when, withUnit, words } from "./format.js";
 import { renderBathPlot, renderRunPlots } from "./plots.js";
 import { conformanceCell, renderRunResults, resultCell } from "./results.js";
 import { controlBlock, summaryBlock } from "./summary.js";
@@ -182,7 +182,7 @@ export class HistoryPanel {
       el("td", { text: when(r.started) }),
       el("td", { class: "mono small", text: r.id }),
       el("td", {}, el("span", { class: `outcome outcome-${r.outcome}`, text: r.live ? `${r.outcome} (recording)` : r.outcome, title: reasonText(r.reason, r.raw.values) })),
-      el("td", { text: r.controller }),
+      el("td", { text: controllerText(r.controller) }),
       el("td", { text: setPoint }),
       el("td", { text: `${duration(r.elapsed)}${r.duration ? ` / ${duration(r.duration)}` : ""}` }),
       el("td", { text: r.operator }),
@@ -236,7 +236,7 @@ export class HistoryPanel {
     summaryBox.replaceChildren(
       el("p", {}, el("span", { class: `outcome outcome-${r.outcome}`, text: r.outcome }), ` ${reasonText(r.reason, r.raw.values)}`, ` · started ${when(r.started)}`),
       keyValues("set point", {
-        controller: spec.controller,
+        controller: controllerText(spec.controller),
         frequency_hz: spec.frequency_hz,
         amplitude_um: spec.amplitude_um,
         normal_force_n: spec.normal_force_n,
@@ -285,7 +285,7 @@ export class HistoryPanel {
       const cols = cycles.data.columns || cycles.data;
       const setPoint = [withUnit(spec.frequency_hz, "Hz"), withUnit(spec.amplitude_um, "µm"), withUnit(spec.normal_force_n, "N")].join(" / ");
       const stride = cycles.data.stride > 1 ? `, every ${cycles.data.stride}th cycle` : "";
-      renderRunPlots(plotDiv, cols, `stored cycles of ${id}: ${spec.controller || ""} ${setPoint}${stride}`);
+      renderRunPlots(plotDiv, cols, `stored cycles of ${id}: ${controllerText(spec.controller)} ${setPoint}${stride}`);
       plotDiv.dataset.points = String((cols.t_s || []).length);
     } else {
       if (window.Plotly) window.Plotly.purge(plotDiv);

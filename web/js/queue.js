@@ -15,7 +15,7 @@
 //   refuse before sending anything even if a control is enabled by hand.
 
 import { api } from "./api.js";
-import { duration, el, num } from "./format.js";
+import { controllerText, duration, el, num } from "./format.js";
 
 const MAX_WAITING = 100;
 const MAX_FINISHED = 10;
@@ -33,7 +33,7 @@ const STATUS_TEXT = {
 
 const $ = (id) => document.getElementById(id);
 
-/** "dac · 50 Hz / 200 µm / 6 N · 2.0 s" for a TestSpec. */
+/** "DAC · 50 Hz / 200 µm / 6 N · 2.0 s" for a TestSpec. */
 export function specSummary(spec) {
   const s = spec || {};
   const set = [
@@ -41,7 +41,7 @@ export function specSummary(spec) {
     s.amplitude_um !== undefined ? `${num(s.amplitude_um)} µm` : null,
     s.normal_force_n !== undefined ? `${num(s.normal_force_n)} N` : null,
   ].filter(Boolean);
-  return [s.controller, set.join(" / "), s.duration_s !== undefined ? duration(s.duration_s) : null].filter(Boolean).join(" · ");
+  return [controllerText(s.controller), set.join(" / "), s.duration_s !== undefined ? duration(s.duration_s) : null].filter(Boolean).join(" · ");
 }
 
 /** Unix seconds from a run id's UTC stamp ("sim-1-20261212T190152-d69ce3"), else null. */
