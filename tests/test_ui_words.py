@@ -160,7 +160,7 @@ def test_the_operator_is_the_logged_in_user(srv: Server, browser: Any) -> None:
 
 
 def test_each_recipe_is_offered_once(srv: Server, open_dash: Callable[..., Dash]) -> None:
-    d = open_dash(srv, "viewer")
+    d = open_dash(srv, "operator")
     d.wait("() => document.querySelectorAll('#recipe-picker option').length > 10")
     options = d.js(
         "() => [...document.querySelectorAll('#recipe-picker option')].filter((o) => o.value)"
@@ -181,6 +181,11 @@ def test_each_recipe_is_offered_once(srv: Server, open_dash: Callable[..., Dash]
     assert not any("Table III" in o["text"] for o in others)
     tuning = next(o for o in options if o["value"] == "recipe:paper-table-iii:0")
     assert tuning["text"].endswith("· Table IV tuning point")
+    # the method's note in words (its bands with units), no JSON keys or paths
+    d.page.select_option("#recipe-picker", "recipe:iso-12156-1:0")
+    info = d.page.inner_text("#recipe-info")
+    assert "amplitude ± 10 µm" in info and "fluid temperature" in info
+    assert CODE.findall(info) == [] and "[*]" not in info
 
 
 def test_diagnostics_panel_says_what_an_overrun_is(

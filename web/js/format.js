@@ -77,10 +77,10 @@ export function when(t) {
   return d.toLocaleString(undefined, { hour12: false });
 }
 
-/** "key = value, …" for a values dict (a trip's values, say), with units from the keys. */
+/** "fluid temperature 60 °C, …" for a values dict, the keys in words, units from the keys. */
 export function valuesText(values) {
   return Object.entries(values || {})
-    .map(([k, v]) => `${k} = ${typeof v === "number" ? withUnit(v, unitOf(k)) : String(v)}`)
+    .map(([k, v]) => `${words(k)} ${typeof v === "number" ? withUnit(v, unitOf(k)) : String(v)}`)
     .join(", ");
 }
 

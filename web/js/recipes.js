@@ -5,7 +5,7 @@
 // Table III grid is also the "paper-table-iii" recipe) is left out, the recipe kept.
 
 import { api } from "./api.js";
-import { el, labelOf, valuesText } from "./format.js";
+import { el, labelOf, unitOf, valuesText, withUnit, words } from "./format.js";
 
 const SET_POINTS = ["frequency_hz", "amplitude_um", "normal_force_n", "duration_s"];
 
@@ -92,7 +92,7 @@ export class RecipePicker {
       const r = choice.recipe;
       const c = choice.condition;
       const bands = Object.entries(c.tolerances || {})
-        .map(([k, t]) => `${k} ${t.plus_minus !== undefined ? `± ${t.plus_minus}` : valuesText(t)}`)
+        .map(([k, t]) => `${words(k)} ${t.plus_minus !== undefined ? `± ${withUnit(t.plus_minus, unitOf(k))}` : valuesText(t)}`)
         .join("; ");
       const extras = valuesText(
         Object.fromEntries(
