@@ -247,6 +247,7 @@ def test_cycle_analyzer_skips_cycles_with_missing_samples() -> None:
         "target_m": np.full(t.size, 100e-6),
     }
     rows = an.feed(SampleBlock(0, {k: v[keep] for k, v in cols.items()}))
-    assert [r.index for r in rows] == [0, 1, 3, 4, 5, 6, 7, 8]
+    # every complete cycle of the 0.2 s (the last one ends with the last sample) but cycle 2
+    assert [r.index for r in rows] == [0, 1, 3, 4, 5, 6, 7, 8, 9]
     assert an.skipped == 1
     assert all(r.amplitude_um == pytest.approx(100, rel=1e-3) for r in rows)

@@ -190,12 +190,18 @@ class _Cycles:
             out.append((int(size), rows, values[self.a[rows, None] + np.arange(size)]))
         return out
 
+    def _reducible(self, values: np.ndarray) -> np.ndarray:
+        """``values`` long enough for ``reduceat`` over :attr:`bounds`, whose last entry (the
+        end of the last cycle) may be the buffer's length: then one element is appended (it
+        only starts the segment after the last cycle, which is never used)."""
+        return values if int(self.b[-1]) < values.size else np.append(values, values[-1:])
+
     def mean(self, values: np.ndarray) -> np.ndarray:
         if self.uniform:
             return self._rows(values).mean(axis=1)
-        return np.add.reduceat(values, self.bounds)[::2] / self.n
+        return np.add.reduceat(self._reducible(values), self.bounds)[::2] / self.n
 
     def peak(self, values: np.ndarray) -> np.ndarray:
         if self.uniform:
             return self._rows(values).max(axis=1)
-        return np.maximum.reduceat(values, self.bounds)[::2]
+        return np.maximum.reduceat(self._reducible(values), self.bounds)[::2]
