@@ -12,6 +12,8 @@ from typing import Any
 import httpx
 import pytest
 
+from server.storage.db import RunDatabase, default_url
+from server.storage.export import iter_cycles_csv
 from tests.conftest import Server, start_server, wait_for
 from tests.test_users import add_user, hfrr_user
 
@@ -50,6 +52,14 @@ def test_summary_csv_and_cycles_api_count_the_same_cycles(srv: Server) -> None:
     assert api["stride"] == 1
     assert float(rows[-1]["t_s"]) == api["columns"]["t_s"][-1] == SHORT["duration_s"]
     assert [int(r["index"]) for r in rows] == list(range(expected))
+    # the CSV is written a page of cycles at a time (50,000 a page): small pages, same rows
+    db = RunDatabase(default_url(s.data_dir))
+    try:
+        paged = b"".join(iter_cycles_csv(db, db.get_run(run_id), page=7)).decode()
+    finally:
+        db.engine.dispose()
+    assert paged.splitlines()[-expected - 1 :] == text.splitlines()[-expected - 1 :]
+    assert sum(1 for line in paged.splitlines() if line[:1].isdigit()) == expected
 
 
 def test_the_run_and_queue_items_take_the_operator_from_the_login(srv: Server) -> None:
