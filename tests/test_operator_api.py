@@ -14,8 +14,8 @@ import pytest
 
 from server.storage.db import RunDatabase, default_url
 from server.storage.export import iter_cycles_csv
+from server.storage.users import UserRole, UserStore
 from tests.conftest import Server, start_server, wait_for
-from tests.test_users import add_user, hfrr_user
 
 SHORT = {"controller": "dac", "frequency_hz": 50, "amplitude_um": 200, "duration_s": 2.0}
 HTML = {"Accept": "text/html,application/xhtml+xml,application/xml;q=0.9,*/*;q=0.8"}
@@ -26,6 +26,12 @@ def srv(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
     s = start_server(tmp_path_factory.mktemp("opapi"), "--speed", "max")
     yield s
     s.stop()
+
+
+def users(s: Server) -> UserStore:
+    """The server's users, in its own run database file (the CLI's ``hfrr user`` does the
+    same; a new user or a revocation takes effect at the server's next look-up)."""
+    return UserStore(RunDatabase(default_url(s.data_dir)).engine)
 
 
 def finished_run(c: httpx.Client, spec: dict[str, Any]) -> dict[str, Any]:
@@ -64,7 +70,7 @@ def test_summary_csv_and_cycles_api_count_the_same_cycles(srv: Server) -> None:
 
 def test_the_run_and_queue_items_take_the_operator_from_the_login(srv: Server) -> None:
     s = srv
-    token = add_user(s.data_dir, "Ann Lee", "operator")
+    token = users(s).add("Ann Lee", UserRole.OPERATOR)
     with s.client(token) as c:
         me = c.get("/api/whoami").json()
         assert me == {"role": "operator", "auth": True, "name": "Ann Lee"}
@@ -94,11 +100,12 @@ def test_a_browser_gets_a_login_page_for_a_bad_or_revoked_token(srv: Server) -> 
         ok = browser.get("/login", params={"token": s.operator}, headers=HTML)
         assert ok.status_code == 200 and ok.url.path == "/"
         assert browser.get("/api/whoami").json()["role"] == "operator"
-    token = add_user(s.data_dir, "eve", "viewer")
+    store = users(s)
+    token = store.add("eve", UserRole.VIEWER)
     with httpx.Client(base_url=s.base, timeout=10, follow_redirects=True) as browser:
         assert browser.get("/login", params={"token": token}).status_code == 200
         assert browser.get("/api/rig", headers=HTML).status_code == 200
-        assert hfrr_user(s.data_dir, "revoke", "eve").returncode == 0
+        store.revoke("eve")
         gone = browser.get("/api/rig", headers=HTML)  # a revoked session, opened in a browser
         assert gone.status_code == 401 and "your session has ended" in gone.text
         assert 'name="token"' in gone.text

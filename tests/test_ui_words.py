@@ -18,11 +18,12 @@ from urllib.parse import urlsplit
 
 import pytest
 
+from server.storage.users import UserRole
 from tests import test_ui
 from tests.conftest import Server, start_server, wait_for
+from tests.test_operator_api import users
 from tests.test_ui import DAC, UNSTABLE_PR, Dash, idle, rig_state
 from tests.test_ui_queue import reset_queue, wait_waiting_ids, waiting
-from tests.test_users import add_user
 
 browser = test_ui.browser
 open_dash = test_ui.open_dash
@@ -137,7 +138,7 @@ def test_amplitude_bound_agrees_with_the_travel_limit_on_the_field_typed(
 
 def test_the_operator_is_the_logged_in_user(srv: Server, browser: Any) -> None:
     idle(srv)
-    token = add_user(srv.data_dir, "Kim Park", "operator")
+    token = users(srv).add("Kim Park", UserRole.OPERATOR)
     ctx = browser.new_context(viewport={"width": 1500, "height": 1100})
     try:
         page = ctx.new_page()
