@@ -1,7 +1,9 @@
 """Per-cycle metrics from the sample stream: amplitude, offset, THD, friction, load, voltage.
 
-Cycle j of a run spans [t0 + j/f, t0 + (j+1)/f). A cycle with missing samples (a lost page on
-a serial link) is skipped and counted, never fitted on a wrong time base. Each complete cycle
+Cycle j of a run spans [t0 + j/f, t0 + (j+1)/f); it is complete once its last sample is in,
+so a run of D s at f Hz has D*f cycles (the last one ends with the run's last sample). A
+cycle with missing samples (a lost page on a serial link) is skipped and counted, never
+fitted on a wrong time base. Each complete cycle
 is fitted by least squares with a DC term and harmonics 1-4 in local time
 (:mod:`server.metrics`, the same fit and THD as the offline figures: THD = sqrt(A2^2 + A3^2 +
 A4^2) / A1, section IV-D). All complete cycles of a block are computed at once: cycles with the
