@@ -46,20 +46,13 @@ class Principal:
     """Who is asking: role and a label for the audit log (the user's name, never a token).
 
     ``credential`` is the SHA-256 of the token or session it came from (re-checked on open
-    websockets); ``cookie`` says which of the two it was; ``named`` is true for a person's
-    account (``hfrr user add``), false for the tokens.json / settings tokens and no-auth."""
+    websockets); ``cookie`` says which of the two it was."""
 
     role: Role
     label: str
     user: str | None = None
     cookie: bool = False
     credential: str | None = None
-    named: bool = False
-
-    @property
-    def person(self) -> str:
-        """The person's name for a run's operator ("" when the login names no person)."""
-        return self.label if self.named else ""
 
 
 @dataclass(frozen=True)
@@ -161,7 +154,6 @@ def _token_principal(users: UserStore, token: str) -> Principal | None:
         display_name(user.name),
         user=user.name,
         credential=digest(token),
-        named=user.source != SOURCE_LEGACY,
     )
 
 
@@ -176,7 +168,6 @@ def _cookie_principal(users: UserStore, value: str) -> Principal | None:
         user=name,
         cookie=True,
         credential=digest(value),
-        named=session.user.source != SOURCE_LEGACY,
     )
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import threading
 import time
@@ -307,7 +308,7 @@ def test_slow_client_does_not_slow_others_or_the_loop(srv: Server) -> None:
     assert len(fast_counts) > 10 * 20  # the other client kept receiving (pages + cycles)
     # ... every page of the run, none dropped for it: each page starts after the previous one
     # ended, within one decimated sample period (decimation / 10 kHz)
-    steps = [b[0] - a[1] for a, b in zip(fast_pages, fast_pages[1:], strict=False)]
+    steps = [b[0] - a[1] for a, b in itertools.pairwise(fast_pages)]
     limits = [a[2] / 10_000 + 1e-9 for a in fast_pages]
     assert steps and all(0 < d <= lim for d, lim in zip(steps, limits, strict=False)), steps
     # the simulation kept its pace: overruns are counted, not timed, and a loaded test machine

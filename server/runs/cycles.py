@@ -1,7 +1,9 @@
 """Per-cycle metrics from the sample stream: amplitude, offset, THD, friction, load, voltage.
 
-Cycle j of a run spans [t0 + j/f, t0 + (j+1)/f). A cycle with missing samples (a lost page on
-a serial link) is skipped and counted, never fitted on a wrong time base. Each complete cycle
+Cycle j of a run spans [t0 + j/f, t0 + (j+1)/f); it is complete once its last sample is in,
+so a run of D s at f Hz has D*f cycles (the last one ends with the run's last sample). A
+cycle with missing samples (a lost page on a serial link) is skipped and counted, never
+fitted on a wrong time base. Each complete cycle
 is fitted by least squares with a DC term and harmonics 1-4 in local time
 (:mod:`server.metrics`, the same fit and THD as the offline figures: THD = sqrt(A2^2 + A3^2 +
 A4^2) / A1, section IV-D). All complete cycles of a block are computed at once: cycles with the
@@ -90,7 +92,9 @@ class CycleAnalyzer:
         n_cand = max(0, math.floor((t[-1] + half - self.t0) / self.cycle_s) - self.index + 1)
         ends = self.t0 + (self.index + 1 + np.arange(n_cand)) * self.cycle_s
         j_end = np.searchsorted(t, ends - half)
-        complete = j_end < t.size
+        # complete once its last sample (one period before its end) is in: the last cycle of
+        # a run ends with the run's last sample, and no later sample comes to close it
+        complete = ends - self.period_s - half <= t[-1]
         ends, j_end = ends[complete], j_end[complete]
         if j_end.size == 0:
             self._buf = {c: v[keep_from:] for c, v in self._buf.items()}
@@ -188,12 +192,18 @@ class _Cycles:
             out.append((int(size), rows, values[self.a[rows, None] + np.arange(size)]))
         return out
 
+    def _reducible(self, values: np.ndarray) -> np.ndarray:
+        """``values`` long enough for ``reduceat`` over :attr:`bounds`, whose last entry (the
+        end of the last cycle) may be the buffer's length: then one element is appended (it
+        only starts the segment after the last cycle, which is never used)."""
+        return values if int(self.b[-1]) < values.size else np.append(values, values[-1:])
+
     def mean(self, values: np.ndarray) -> np.ndarray:
         if self.uniform:
             return self._rows(values).mean(axis=1)
-        return np.add.reduceat(values, self.bounds)[::2] / self.n
+        return np.add.reduceat(self._reducible(values), self.bounds)[::2] / self.n
 
     def peak(self, values: np.ndarray) -> np.ndarray:
         if self.uniform:
             return self._rows(values).max(axis=1)
-        return np.maximum.reduceat(values, self.bounds)[::2]
+        return np.maximum.reduceat(self._reducible(values), self.bounds)[::2]

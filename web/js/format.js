@@ -77,10 +77,10 @@ export function when(t) {
   return d.toLocaleString(undefined, { hour12: false });
 }
 
-/** "key = value, …" for a values dict (a trip's values, say), with units from the keys. */
+/** "fluid temperature 60 °C, …" for a values dict, the keys in words, units from the keys. */
 export function valuesText(values) {
   return Object.entries(values || {})
-    .map(([k, v]) => `${k} = ${typeof v === "number" ? withUnit(v, unitOf(k)) : String(v)}`)
+    .map(([k, v]) => `${words(k)} ${typeof v === "number" ? withUnit(v, unitOf(k)) : String(v)}`)
     .join(", ");
 }
 
@@ -142,6 +142,49 @@ const REASONS = {
   left_band: () => "Bath left its band, heating again",
   acknowledged: () => "Trip acknowledged",
 };
+
+/** Names a person reads for the field and figure keys the server sends. */
+const WORDS = {
+  frequency_hz: "frequency",
+  amplitude_um: "amplitude",
+  normal_force_n: "normal force",
+  duration_s: "duration",
+  fluid_temperature_c: "fluid temperature",
+  fluid_volume_ml: "fluid volume",
+  travel_limit_um: "travel limit",
+  friction_coefficient: "friction coefficient",
+  friction_mu_limit: "friction cut-off",
+  friction_mu_hold_s: "friction cut-off hold time",
+  friction_mu_spike: "friction spike limit",
+  above_for_s: "time above",
+  rel_amplitude_error: "amplitude error",
+  sample_label: "sample",
+  specimen_label: "specimen",
+  specimen_ball: "ball",
+  specimen_disc: "disc",
+  recipe_condition: "recipe condition",
+  thd: "THD",
+  mwsd_um: "MWSD",
+};
+
+const CONTROLLERS = { dac: "DAC", pi: "PI", pr: "PR", "open-loop": "open loop", off: "off" };
+
+/** A controller kind ("dac", "open-loop") as its name ("DAC", "open loop"). */
+export function controllerText(kind) {
+  return CONTROLLERS[kind] || String(kind || "");
+}
+
+/** A key ("fluid_temperature_c") as words ("fluid temperature"). */
+export function words(key) {
+  if (WORDS[key]) return WORDS[key];
+  return labelOf(String(key)).toLowerCase();
+}
+
+/** A server sentence with snake_case keys in it ("frequency_hz: no sample …", "not checked:
+ * amplitude_um, fluid_volume_ml") with each key said in words. */
+export function plainText(text) {
+  return String(text || "").replace(/\b[a-z][a-z0-9]*(?:_[a-z0-9]+)+\b/g, (k) => words(k));
+}
 
 /** A reason code ("travel", "friction_cutoff", …) and its values as a sentence. */
 export function reasonText(reason, values) {

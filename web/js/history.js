@@ -5,7 +5,7 @@
 // says "run log not available" and stays empty.
 
 import { api, runLinks } from "./api.js";
-import { duration, el, num, reasonText, when, withUnit } from "./format.js";
+import { controllerText, duration, el, num, plainText, reasonText, unitOf, when, withUnit, words } from "./format.js";
 import { renderBathPlot, renderRunPlots } from "./plots.js";
 import { conformanceCell, renderRunResults, resultCell } from "./results.js";
 import { controlBlock, summaryBlock } from "./summary.js";
@@ -182,7 +182,7 @@ export class HistoryPanel {
       el("td", { text: when(r.started) }),
       el("td", { class: "mono small", text: r.id }),
       el("td", {}, el("span", { class: `outcome outcome-${r.outcome}`, text: r.live ? `${r.outcome} (recording)` : r.outcome, title: reasonText(r.reason, r.raw.values) })),
-      el("td", { text: r.controller }),
+      el("td", { text: controllerText(r.controller) }),
       el("td", { text: setPoint }),
       el("td", { text: `${duration(r.elapsed)}${r.duration ? ` / ${duration(r.duration)}` : ""}` }),
       el("td", { text: r.operator }),
@@ -236,7 +236,7 @@ export class HistoryPanel {
     summaryBox.replaceChildren(
       el("p", {}, el("span", { class: `outcome outcome-${r.outcome}`, text: r.outcome }), ` ${reasonText(r.reason, r.raw.values)}`, ` · started ${when(r.started)}`),
       keyValues("set point", {
-        controller: spec.controller,
+        controller: controllerText(spec.controller),
         frequency_hz: spec.frequency_hz,
         amplitude_um: spec.amplitude_um,
         normal_force_n: spec.normal_force_n,
@@ -274,7 +274,7 @@ export class HistoryPanel {
     $("run-view-events").replaceChildren(
       ...events.slice(-500).map((e) => {
         const d = e.data || e;
-        const what = d.type === "state" ? `${d.previous} → ${d.state}` : d.type === "centring" ? centringText(d.values || {}) : d.action || d.type || e.type;
+        const what = d.type === "state" ? `${d.previous} → ${d.state}` : d.type === "centring" ? centringText(d.values || {}) : eventText(d, e);
         const why = d.reason ? ` (${reasonText(d.reason, d.values)})` : "";
         return el("li", { text: `${when(e.at || d.at)}  ${what}${why}${d.by || e.by ? ` by ${d.by || e.by}` : ""}` });
       }),
@@ -285,7 +285,7 @@ export class HistoryPanel {
       const cols = cycles.data.columns || cycles.data;
       const setPoint = [withUnit(spec.frequency_hz, "Hz"), withUnit(spec.amplitude_um, "µm"), withUnit(spec.normal_force_n, "N")].join(" / ");
       const stride = cycles.data.stride > 1 ? `, every ${cycles.data.stride}th cycle` : "";
-      renderRunPlots(plotDiv, cols, `stored cycles of ${id}: ${spec.controller || ""} ${setPoint}${stride}`);
+      renderRunPlots(plotDiv, cols, `stored cycles of ${id}: ${controllerText(spec.controller)} ${setPoint}${stride}`);
       plotDiv.dataset.points = String((cols.t_s || []).length);
     } else {
       if (window.Plotly) window.Plotly.purge(plotDiv);
@@ -300,8 +300,33 @@ function keyValues(title, obj) {
     "dl",
     { class: "kv" },
     el("div", { class: "kv-title", text: title }),
-    ...entries.map(([k, v]) => el("div", {}, el("dt", { text: k }), el("dd", { text: typeof v === "number" ? num(v, 5) : String(v) }))),
+    ...entries.map(([k, v]) => el("div", { dataset: { key: k } }, el("dt", { text: words(k) }), el("dd", { text: typeof v === "number" ? withUnit(v, unitOf(k), 5) : String(v) }))),
   );
+}
+
+const ACTIONS = {
+  start: "start asked",
+  stop: "stop asked",
+  abort: "abort asked",
+  acknowledge: "trip acknowledged",
+  result: "result entered",
+  delete_run: "run deleted",
+  queue_add: "added to the queue",
+  queue_reorder: "queue reordered",
+  queue_remove: "removed from the queue",
+  queue_confirm: "specimens mounted (queue item confirmed)",
+  queue_pause: "queue paused",
+  queue_resume: "queue resumed",
+};
+
+/** An event other than a state change or centring, in words. */
+function eventText(d, e) {
+  if (d.type === "action" || d.action) return ACTIONS[d.action] || plainText(d.action);
+  if (d.type === "trip") return "trip";
+  if (d.type === "link") return d.ok ? "rig link back" : `rig link silent${d.silent_s ? ` for ${num(d.silent_s)} s` : ""}`;
+  if (d.type === "storage_error") return `storage error: ${d.message || ""}`;
+  if (d.type === "retention") return d.action === "drop" ? "full-rate samples removed (retention)" : `full-rate samples thinned to 1 in ${d.factor} (retention)`;
+  return plainText(d.type || e.type || "event");
 }
 
 /** The centring move before the drive, in words. */

@@ -16,9 +16,8 @@ from anyio import CapacityLimiter
 from fastapi import APIRouter, HTTPException, Query, status
 from pydantic import BaseModel, Field, ValidationError
 
-from server.api.deps import Operator, QueueDep, ServiceDep, Viewer, Who
+from server.api.deps import Operator, QueueDep, ServiceDep, Viewer, Who, signed
 from server.api.errors import excerpt
-from server.api.routes.rig import with_operator
 from server.model.queue import QueueAdded, QueueError, QueueSnapshot
 from server.runs.manager import RigService
 from server.scheduling.plan import QueueRequest, UnknownRecipe, expand
@@ -82,8 +81,7 @@ async def get_queue(
 async def add(
     body: QueueRequest | list[QueueRequest], q: QueueDep, svc: ServiceDep, who: Who, p: Operator
 ) -> QueueAdded:
-    reqs = body if isinstance(body, list) else [body]
-    specs = [with_operator(s, p.person) for s in _expand(reqs)]
+    specs = [signed(s, p) for s in _expand(body if isinstance(body, list) else [body])]
 
     def work() -> QueueAdded:
         items = q.add(specs, by=who)
