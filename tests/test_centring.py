@@ -1,8 +1,9 @@
 """Centre before drive, on the simulated rig behind a real server (``--speed max``).
 
 A travel trip leaves the plate far from centre (friction holds it); the next run's centring
-move brings it back before the drive, so the run starts within ±10 µm of centre and converges
-as fast as a run from rest (the simulated convergence times are compared, not wall time).
+move brings it back before the drive and ends with the holding force relaxed (the LuGre
+bristles unloaded), so the run starts within ±10 µm of centre and converges as fast as a run
+from rest (the simulated convergence times are compared, not wall time).
 """
 
 from __future__ import annotations
@@ -13,8 +14,16 @@ from typing import Any
 import numpy as np
 import pytest
 
-from server.devices.sim.centring import Centring, centring_controller, run_centring
+from server.devices.sim.centring import (
+    RELAXED_V,
+    Centring,
+    centring_controller,
+    holding_voltage_v,
+    run_centring,
+)
+from server.devices.sim.plant import X_Z
 from server.devices.sim.simulator import Simulation
+from server.params import PlantParams
 from tests.conftest import Server, start_server, wait_for
 
 DAC_50_200 = {"controller": "dac", "frequency_hz": 50, "amplitude_um": 200, "ramp_s": 0.3}
@@ -77,21 +86,26 @@ def test_after_a_travel_trip_the_next_run_starts_centred_and_converges_as_from_r
 
     after = run_to_end(srv, {**DAC_50_200, "duration_s": 3.0})
     move = centring_event(after)
-    # the trip left the plate far off centre; the move brought it within the ±5 µm band
+    # the trip left the plate far off centre; the move brought it within the ±5 µm band with
+    # the holding voltage relaxed (at least one relaxation burst)
     assert abs(move["start_offset_um"]) > 100
     assert move["centred"] == 1.0 and abs(move["offset_um"]) <= 5.0
+    assert abs(move["holding_v"]) <= RELAXED_V and move["relax_bursts"] >= 1
     assert 0 < move["duration_s"] < 2.0
     # the drive starts within ±10 µm of centre: the first cycle's mean position
+    first_offset_um = after["cycles"]["offset_um"][0]
+    assert abs(first_offset_um) <= 10.0, first_offset_um
     t_after = after["summary"]["t_converge_s"]
     assert t_after is not None
-    # converges within twice the time from rest (the trip's run without centring: 2.2 s
-    # against 0.5 s in issue 14); the first cycle's mean position shows the drive's start
-    # transient from the friction's stored pre-sliding force
-    assert t_after <= 2 * t_rest, (t_after, t_rest)
+    # as fast as from rest: the convergence time is the end of the first cycle of the final
+    # ±1 % stretch, so it moves in whole cycles; one cycle period (20 ms at 50 Hz) is the
+    # resolution of the figure, not a slack on the dynamics
+    assert t_after <= t_rest + 1.0 / DAC_50_200["frequency_hz"] + 1e-9, (t_after, t_rest)
     print(
         f"centring: start {move['start_offset_um']} um -> {move['offset_um']} um in "
-        f"{move['duration_s']} s; t_converge after trip {t_after} s, from rest {t_rest} s; "
-        f"first cycle offset {after['cycles']['offset_um'][0]:.1f} um, "
+        f"{move['duration_s']} s ({move['relax_bursts']:.0f} relaxation bursts, holding "
+        f"{move['holding_v']} V); t_converge after trip {t_after} s, from rest {t_rest} s; "
+        f"first cycle offset {first_offset_um:.1f} um, "
         f"from rest {rest['cycles']['offset_um'][0]:.1f} um"
     )
 
@@ -100,11 +114,37 @@ def test_after_a_travel_trip_the_next_run_starts_centred_and_converges_as_from_r
 def test_centring_move_reaches_the_band_from_off_centre(x0_um: float) -> None:
     """The move alone, on the compiled kernel at 6 N: in the band well before the timeout."""
     period = 1e-4
-    sim = Simulation(centring_controller(period, 42.0, 50.0), normal_force_n=6.0)
+    sim = Simulation(centring_controller(period, 42.0), normal_force_n=6.0)
     sim.xs[0] = x0_um * 1e-6
     move = Centring(period, sim.xs[0])
     block = run_centring(sim, move, 30_000)
     res = move.result()
     assert res.centred and abs(res.offset_m) <= 5e-6
+    assert abs(res.holding_v) <= RELAXED_V
+    # relaxed: what the bristles still hold springs the plate back by less than the band
+    z_m = sim.xs[X_Z]
+    assert abs(z_m) * PlantParams().sigma0 / (PlantParams().sigma0 + PlantParams().k) <= 5e-6
     assert block.n == move.n and res.duration_s < 0.5
     assert np.max(np.abs(block.data[1])) <= abs(x0_um) * 1e-6 + 1e-6  # no overshoot past start
+
+
+def test_without_relaxation_the_held_force_springs_the_plate_back() -> None:
+    """The cause the relaxation removes: band reached, bursts off, the PI holds the plate
+    with the bristles loaded; switching the coil off then moves it by about Ks u_h / (R
+    (sigma0 + k)), far beyond the band (the drive started there began ~120 µm off centre)."""
+    period = 1e-4
+    plant = PlantParams()
+    sim = Simulation(centring_controller(period, 42.0), normal_force_n=6.0)
+    sim.xs[0] = -690e-6
+    move = Centring(period, sim.xs[0], relaxed_v=float("inf"))  # band only, no burst
+    run_centring(sim, move, 30_000)
+    assert move.centred and move.bursts == 0
+    u_h = holding_voltage_v(sim.controller)
+    spring_back_m = plant.Ks * u_h / plant.R / (plant.sigma0 + plant.k)
+    assert abs(spring_back_m) > 20 * 5e-6
+    sim.controller.stop_drive()
+    sim.run(2000)
+    moved_m = sim.xs[0] - move.result().offset_m
+    # elastic to first order; on the way back the bristles also slip (dz/dx = 1 + sigma0 z / S
+    # > 1), so the plate moves somewhat less than the elastic figure
+    assert -spring_back_m * moved_m > 0 and 0.75 < moved_m / -spring_back_m <= 1.0

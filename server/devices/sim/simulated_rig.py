@@ -177,9 +177,9 @@ class SimulatedRig:
                 self._centred = CentringResult(0.0, x0, x0, True).values()
                 self._start_drive(sim)
                 return
-            self._centring = Centring(period, x0)
+            self._centring = Centring(period, x0, k0=sim.k)
             bus = min(cfg.bus_voltage_v, self.rig.bus_voltage_v)
-            sim.controller = centring_controller(period, bus, cfg.frequency_hz)
+            sim.controller = centring_controller(period, bus)
             sim.refresh_substeps()
             self._rebase(time.monotonic())
 
