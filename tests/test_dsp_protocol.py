@@ -104,6 +104,16 @@ messages: st.SearchStrategy[p.Message] = st.one_of(
         ambient_rh_pct=st.floats(width=32),
         motion_start_index=st.integers(0, 2**64 - 1),
     ),
+    st.builds(
+        p.Centring,
+        start_index=st.integers(0, 2**40),
+        drive_index=st.integers(2**40, 2**64 - 2),
+        start_offset_m=st.floats(-0.0009765625, 0.0009765625, width=32),
+        offset_m=st.floats(-0.0009765625, 0.0009765625, width=32),
+        holding_v=st.floats(-42.0, 42.0, width=32),
+        result=st.sampled_from([p.CentringResult.CENTRED, p.CentringResult.TIMEOUT]),
+        bursts=st.integers(0, 255),
+    ),
     statuses(),
     st.builds(p.Ack, acked_seq=u32, acked_type=st.integers(0, 255)),
     st.builds(
@@ -145,6 +155,8 @@ EXAMPLES: list[p.Message] = [
     ),
     p.Slow(40_000, 59.875, 0.3125, 22.5, 45.0, motion_start_index=30_000),
     p.Slow(1_000, float("nan"), 0.0, float("nan"), float("nan")),
+    p.Centring(30_000, p.MOTION_NOT_STARTED, -690e-6, -690e-6, 0.0, p.CentringResult.MOVING),
+    p.Centring(30_000, 33_400, -690e-6, 1e-6, 0.0645, p.CentringResult.CENTRED, bursts=1),
     p.Status(p.State.TRIPPED, p.StatusFlags.CONFIGURED, p.Trip.TRAVEL | p.Trip.HEARTBEAT_LOST),
     p.Status(p.State.TRIPPED, p.StatusFlags.CONFIGURED, p.Trip.OVER_TEMPERATURE),
     p.Ack(7, p.MsgType.CONFIGURE),
@@ -276,6 +288,7 @@ def test_round_trip_every_message_type(msg: p.Message, seq: int) -> None:
         (p.StartMotion, 0, 14),
         (p.Stop, 0, 14),
         (p.Slow, 32, 46),
+        (p.Centring, 30, 44),
         (p.Heartbeat, 1, 15),
         (p.Status, 20, 34),
         (p.Ack, 5, 19),
@@ -352,7 +365,7 @@ def test_float_fields_are_float32_on_construction() -> None:
     ("kwargs", "offset"),
     [
         ({"controller": 4}, 0),
-        ({"flags": 0x08}, 1),
+        ({"flags": 0x10}, 1),  # 0x08 is CENTRE; bits 4..7 reserved
         ({"decimation": 0}, 2),
         ({"decimation": 65536}, 2),
         ({"heartbeat_timeout_ms": 0}, 4),
@@ -398,6 +411,11 @@ def test_configure_rejects_bad_values(kwargs: dict[str, object], offset: int) ->
         lambda: p.Slow(0, 60.0, 1.5, 22.0, 40.0),
         lambda: p.Slow(0, 60.0, float("nan"), 22.0, 40.0),
         lambda: p.Slow(-1, 60.0, 0.5, 22.0, 40.0),
+        lambda: p.Centring(10, 5, 0.0, 0.0, 0.0),  # the drive before the move
+        lambda: p.Centring(10, 20, 0.0, 0.0, 0.0, p.CentringResult.MOVING),  # moving: no end
+        lambda: p.Centring(10, p.MOTION_NOT_STARTED, 0.0, 0.0, 0.0),  # ended: an end tick
+        lambda: p.Centring(0, 0, float("nan"), 0.0, 0.0),
+        lambda: p.Centring(0, 0, 0.0, 0.0, 0.0, 3),  # type: ignore[arg-type]
         lambda: p.Status(4),  # type: ignore[arg-type]
         lambda: p.Ack(2**32, 0x82),
         lambda: p.Nack(1, 0x82, 0),  # type: ignore[arg-type]
@@ -462,7 +480,7 @@ _CFG = EXAMPLES[1].payload()
         (raw_frame(0x82, b"", length=1), p.ErrorCode.BAD_LENGTH),
         (raw_frame(0x00, b""), p.ErrorCode.UNKNOWN_TYPE),
         (raw_frame(0x86, b""), p.ErrorCode.UNKNOWN_TYPE),
-        (raw_frame(0x07, b""), p.ErrorCode.UNKNOWN_TYPE),
+        (raw_frame(0x08, b""), p.ErrorCode.UNKNOWN_TYPE),
         (raw_frame(0x85, b""), None),
         (raw_frame(0x85, b"\x00"), p.ErrorCode.BAD_LENGTH),
         (raw_frame(0x06, struct.pack("<QQffff", 5, 2**64 - 1, 60.0, 0.5, 22.0, 40.0)), None),
@@ -900,6 +918,7 @@ def test_every_layout_field_is_a_row_of_the_document(layout: p.Layout) -> None:
         (p.SAMPLES_HEAD_LAYOUT, p.SAMPLES_HEAD_LEN),
         (p.SAMPLE_RECORD_LAYOUT, p.SAMPLE_RECORD_LEN),
         (p.SLOW_LAYOUT, p.Slow.PAYLOAD_LEN),
+        (p.CENTRING_LAYOUT, p.Centring.PAYLOAD_LEN),
         (p.STATUS_LAYOUT, p.Status.PAYLOAD_LEN),
         (p.ACK_LAYOUT, p.Ack.PAYLOAD_LEN),
         (p.NACK_LAYOUT, p.Nack.PAYLOAD_LEN),

@@ -24,6 +24,7 @@ from websockets.sync.client import ClientConnection, connect
 
 from server.devices.dsp.serial_rig import SerialDspRig
 from server.devices.rig import SAMPLE_COLUMNS, DriveConfig, RigError, RigHealth, SampleBlock
+from server.devices.sim.centring import RELAXED_V
 from server.devices.sim.options import SimulationOptions
 from server.devices.sim.simulated_rig import SimulatedRig
 from server.devices.sim.thermal import StabilityDetector
@@ -204,6 +205,117 @@ def test_dsp_travel_trip_arrives_as_block_trip(shared_emu: Emulator) -> None:
     finally:
         rig.close()
     assert re.search(r"^TRIP travel .*driving=False heater=off$", shared_emu.text(), re.M)
+
+
+UNSTABLE = DriveConfig(
+    controller="pr",
+    gains={"kp": 2e5, "ki": 1e6},
+    frequency_hz=50.0,
+    amplitude_m=200e-6,
+    normal_force_n=6.0,
+    ramp_s=0.0,
+    travel_limit_m=800e-6,
+)
+
+
+def trip_off_centre(rig: SerialDspRig) -> None:
+    """An unstable PR run trips ``travel``; the coil off, friction holds the plate far off
+    centre. STOP clears the DSP's latch."""
+    rig.configure(UNSTABLE)
+    rig.start()
+    rig.start_motion()
+    blocks = collect(rig, 5.0)
+    assert blocks and blocks[-1].trip == "travel"
+    rig.stop()
+    wait_for(lambda: rig.health().counters["dsp_state"] == 0, timeout=2.0)
+
+
+def centred_drive(rig: SerialDspRig, duration_s: float) -> tuple[list[SampleBlock], float]:
+    """DAC_CONFIG after a travel trip: its blocks (centring move and drive) and the drive's
+    start (rig s, from the DSP)."""
+    trip_off_centre(rig)
+    rig.configure(DAC_CONFIG)
+    rig.start()
+    rig.start_motion()
+    blocks = collect(rig, duration_s)
+    t_motion = rig.motion_t_s
+    rig.stop()
+    assert t_motion is not None
+    return blocks, t_motion
+
+
+def check_centred_drive(blocks: list[SampleBlock], t_motion: float) -> dict[str, float]:
+    """The move came first, ended in the band with the holding force relaxed, and the drive
+    started on centre; returns the move's result."""
+    assert all(b.trip is None for b in blocks)
+    results = [b.centred for b in blocks if b.centred]
+    assert len(results) == 1, results
+    r = results[0]
+    assert abs(r["start_offset_um"]) > 100  # the trip left it far off centre
+    assert r["centred"] == 1.0 and abs(r["offset_um"]) <= 5.0
+    assert abs(r["holding_v"]) <= RELAXED_V and r["relax_bursts"] >= 1
+    move = [b for b in blocks if b.centring]
+    t_move = column(move, "t_s")
+    assert t_move.size == round(r["duration_s"] * 1e4)  # every tick of the move, flagged
+    assert t_move[-1] < t_motion <= t_move[-1] + 1.5e-4  # the drive follows it at once
+    assert np.max(np.abs(column(move, "voltage_v"))) > 1.0  # the coil moved the plate
+    assert abs(column(move, "position_m")[0]) > 100e-6
+    drive = [b for b in blocks if not b.centring and b.columns["t_s"][0] >= t_motion]
+    x = column(drive, "position_m")
+    assert x.size > 10_000
+    first_cycle_mean = float(np.mean(x[:200]))  # one 50 Hz period
+    assert abs(first_cycle_mean) <= 10e-6, first_cycle_mean
+    late = column(drive, "amplitude_m")[-5000:]
+    assert np.all(np.abs(late / 200e-6 - 1.0) < 0.01)
+    return r
+
+
+def test_plate_left_off_centre_is_centred_before_the_drive(
+    emulators: Callable[..., Emulator],
+) -> None:
+    emu = emulators()
+    rig = SerialDspRig(emu.path)
+    rig.connect()
+    try:
+        blocks, t_motion = centred_drive(rig, 2.4)
+    finally:
+        rig.close()
+    r = check_centred_drive(blocks, t_motion)
+    assert re.search(r"^CENTRED .*result=centred", emu.text(), re.M)
+    print(f"emulator centring: {r}")
+
+
+def stop_during_centring(rig: SerialDspRig) -> SampleBlock:
+    """A travel trip, then a DAC run stopped while its centring move runs; the last block."""
+    trip_off_centre(rig)
+    rig.configure(DAC_CONFIG)
+    rig.start()
+    rig.start_motion()
+    deadline = time.monotonic() + 5.0
+    block: SampleBlock | None = None
+    while time.monotonic() < deadline and (block is None or not block.centring):
+        block = rig.poll(0.05)
+    assert block is not None and block.centring and not block.centred
+    rig.stop()
+    assert not rig.health().driving
+    wait_for(lambda: rig.health().counters["dsp_state"] == 0, timeout=2.0)
+    return block
+
+
+def test_stop_during_the_centring_move_switches_the_coil_off(
+    emulators: Callable[..., Emulator],
+) -> None:
+    emu = emulators()
+    rig = SerialDspRig(emu.path)
+    rig.connect()
+    try:
+        stop_during_centring(rig)
+    finally:
+        rig.close()
+    text = emu.text()
+    after = text[text.rindex("\nCENTRING ") :]
+    assert re.search(r"^STOP .*from=running driving=False$", after, re.M)
+    assert "START_MOTION" not in after and "CENTRED" not in after  # the drive never started
 
 
 def test_heartbeat_lost_on_the_dsp_trips_the_run(emulators: Callable[..., Emulator]) -> None:

@@ -29,6 +29,7 @@
 #define HFRR_MSG_ACK 4u
 #define HFRR_MSG_NACK 5u
 #define HFRR_MSG_SLOW 6u
+#define HFRR_MSG_CENTRING 7u
 #define HFRR_MSG_CONFIGURE 129u
 #define HFRR_MSG_START 130u
 #define HFRR_MSG_STOP 131u
@@ -52,6 +53,7 @@
 #define HFRR_CFG_ANTIWINDUP 1u
 #define HFRR_CFG_HAMMING_WINDOW 2u
 #define HFRR_CFG_HEATER 4u
+#define HFRR_CFG_CENTRE 8u
 
 #define HFRR_STATE_IDLE 0u
 #define HFRR_STATE_RUNNING 1u
@@ -82,9 +84,13 @@
 #define HFRR_CAP_HEATER 256u
 #define HFRR_CAP_CONTACT_POTENTIAL_SENSOR 512u
 #define HFRR_CAP_AMBIENT_SENSOR 1024u
+#define HFRR_CAP_CENTRING 2048u
 
 #define HFRR_HB_REQUEST_HELLO 1u
 #define HFRR_HB_REQUEST_STATUS 2u
+
+#define HFRR_CENTRING_CENTRED 0u
+#define HFRR_CENTRING_TIMEOUT 1u
 
 /* HEADER: 8 octets */
 #define HFRR_HEADER_LEN 8u
@@ -148,6 +154,16 @@
 #define HFRR_SLOW_HEATER_DUTY 20u /* f32, 1: heater duty the loop commanded, 0..1 */
 #define HFRR_SLOW_AMBIENT_TEMPERATURE_C 24u /* f32, degC: air temperature; NaN: not measured */
 #define HFRR_SLOW_AMBIENT_RH_PCT 28u /* f32, %: air relative humidity; NaN: not measured */
+
+/* CENTRING: 30 octets */
+#define HFRR_CENTRING_LEN 30u
+#define HFRR_CENTRING_START_INDEX 0u /* u64, count: control tick since START of the move's first tick */
+#define HFRR_CENTRING_DRIVE_INDEX 8u /* u64, count: tick of the drive's first tick (= motion_start_index) */
+#define HFRR_CENTRING_START_OFFSET_M 16u /* f32, m: measured position at the move's start */
+#define HFRR_CENTRING_OFFSET_M 20u /* f32, m: measured position at its end */
+#define HFRR_CENTRING_HOLDING_V 24u /* f32, V: centring PI's holding voltage (integral share) at its end */
+#define HFRR_CENTRING_RESULT 28u /* u8, CentringResult: centred, or the timeout ended it */
+#define HFRR_CENTRING_BURSTS 29u /* u8, count: relaxation bursts run */
 
 /* STATUS: 20 octets */
 #define HFRR_STATUS_LEN 20u

@@ -100,6 +100,7 @@ def render() -> str:
         ("TRIP", P.Trip),
         ("CAP", P.Capability),
         ("HB", P.HeartbeatFlags),
+        ("CENTRING", P.CentringResult),
     ):
         lines += _enum_lines(prefix, enum)
         lines.append("")

@@ -13,6 +13,11 @@ SLOW messages (10 Hz) become ``SampleBlock.slow`` rows (``SLOW_COLUMNS``, ``t_s`
 clock as the samples); a row rides on the first block whose last sample is at or after it,
 and every row still waiting rides on the block that carries a trip (the reading that tripped).
 
+CENTRING messages (a run configured with ``ConfigFlags.CENTRE``) mark the samples of the
+centring move before the drive: ticks in [``start_index``, ``drive_index``) go out on blocks
+with ``SampleBlock.centring`` set (a block never mixes them with others), and the move's
+result rides as ``SampleBlock.centred`` on the block that reaches its end (or the next one).
+
 A jump in the sample index ends a block; the next starts after it, and the loss is counted.
 Nothing is held back: a trip with no page left to carry it goes out on a block of zero rows,
 which the run worker (``server.runs.manager``) takes as "tripped, no samples".
@@ -31,7 +36,9 @@ import numpy.typing as npt
 from server.controllers.ramp import ramp_fraction
 from server.devices.dsp.protocol import (
     MAX_SAMPLES_PER_PAGE,
+    MOTION_NOT_STARTED,
     POSITION_COUNT_M,
+    Centring,
     Configure,
     SampleArray,
     Samples,
@@ -158,6 +165,10 @@ class PageStream:
         self._slow: deque[Slow] = deque(maxlen=600)
         self.motion_index: int | None = None  # DSP tick of the motion start in this run
         self.slow_rows = 0
+        #: the centring move of this run: its last CENTRING message and its result not yet
+        #: handed out on a block
+        self._centring: Centring | None = None
+        self._centred: dict[str, float] = {}
 
     @property
     def queued(self) -> int:
@@ -188,12 +199,42 @@ class PageStream:
         self._offset_next = None
         self._slow.clear()
         self.motion_index = None
+        self._centring = None
+        self._centred = {}
 
     def add_slow(self, msg: Slow) -> None:
         """Queue a SLOW message of the run (rides on the block that reaches its tick)."""
         if msg.motion_started and self.motion_index is None:
             self.motion_index = msg.motion_start_index
         self._slow.append(msg)
+
+    def add_centring(self, msg: Centring) -> None:
+        """The centring move started or ended; an ended move sets the motion start."""
+        self._centring = msg
+        if msg.ended:
+            if self.motion_index is None:
+                self.motion_index = msg.drive_index
+            self._centred = {
+                "duration_s": round(msg.duration_s(self.rate_hz), 4),
+                "offset_um": round(msg.offset_m * 1e6, 2),
+                "start_offset_um": round(msg.start_offset_m * 1e6, 2),
+                "centred": 1.0 if msg.centred else 0.0,
+                "holding_v": round(msg.holding_v, 4),
+                "relax_bursts": float(msg.bursts),
+            }
+
+    def _is_centring(self, index: int) -> bool:
+        """DSP tick ``index`` is a sample of the centring move."""
+        m = self._centring
+        return m is not None and m.start_index <= index < m.drive_index
+
+    def _take_centred(self, centring: bool, next_index: int) -> dict[str, float]:
+        """The move's result, once: on its last centring block or the first one after."""
+        m = self._centring
+        if not self._centred or m is None or (centring and next_index < m.drive_index):
+            return {}
+        out, self._centred = self._centred, {}
+        return out
 
     @property
     def motion_t_s(self) -> float | None:
@@ -263,10 +304,15 @@ class PageStream:
         empty), a zero-row block for a trip alone, or None when there is nothing."""
         pages: list[Samples] = []
         expected: int | None = None
+        centring = bool(self._pages) and self._is_centring(
+            self._pages[0].samples.first_sample_index
+        )
         while self._pages and len(pages) < self.limits.max_block_pages:
             page = self._pages[0].samples
             if expected is not None and page.first_sample_index != expected:
                 break  # a gap ends the block; the next starts after it
+            if self._is_centring(page.first_sample_index) != centring:
+                break  # the centring move's samples and the others go on separate blocks
             self.lag_s = time.monotonic() - self._pages[0].received
             self._pages.popleft()
             pages.append(page)
@@ -280,11 +326,16 @@ class PageStream:
         records = np.concatenate([p.records for p in pages]) if len(pages) > 1 else pages[0].records
         first, dec = pages[0].first_sample_index, pages[-1].decimation
         index = first + dec * np.arange(records.shape[0], dtype=np.int64)
-        return self._block(index, records, trip)
+        block = self._block(index, records, trip)
+        block.centring = centring
+        block.centred = self._take_centred(centring, int(index[-1]) + dec)
+        return block
 
     def _empty_block(self, trip: PendingTrip | None) -> SampleBlock:
         self.blocks += 1
+        m = self._centring
         return SampleBlock(
+            centring=m is not None and m.drive_index == MOTION_NOT_STARTED,
             first_index=self._k_next,
             columns={name: np.zeros(0) for name in SAMPLE_COLUMNS},
             trip=trip.reason if trip is not None else None,

@@ -26,7 +26,8 @@ reading of section 10.3); there is no voltage sensor, so ``overvoltage`` never f
 
 Events go to stdout, one line each, flushed: first the port (``PTY /dev/pts/5``, ``LISTEN
 socket://HOST:PORT`` or ``SERIAL <url>``), then e.g. ``START t=1.234``, ``TRIP travel t=...``
-(``t``: s since boot).
+(``t``: s since boot); with CONFIGURE flag CENTRE, START_MOTION first runs the centring
+move (``emulator_centring``, ``CENTRING`` / ``CENTRED`` lines) and the drive follows it.
 """
 
 from __future__ import annotations
@@ -37,7 +38,6 @@ import os
 import select
 import sys
 import time
-from dataclasses import dataclass
 from typing import Final, TextIO
 
 import numpy as np
@@ -46,6 +46,7 @@ from server.controllers.base import Controller, make_controller
 from server.controllers.gains import ControllerKind
 from server.controllers.layout import CP_KIND, KIND_OFF
 from server.devices.dsp.emulator_bath import BathStep, DspBath
+from server.devices.dsp.emulator_centring import CentringMove
 from server.devices.dsp.emulator_io import (
     HostDecoder,
     TxQueue,
@@ -53,6 +54,8 @@ from server.devices.dsp.emulator_io import (
     configure_gains,
     corrupt,
 )
+from server.devices.dsp.emulator_options import Bench as Bench
+from server.devices.dsp.emulator_options import Faults as Faults
 from server.devices.dsp.protocol import (
     CONTROLLER_KINDS,
     CRC_LEN,
@@ -91,7 +94,6 @@ from server.devices.dsp.protocol import (
 from server.devices.dsp.transports import Transport
 from server.devices.sim.kernel import OUT_AMP, OUT_U, OUT_XM, TRIP_NONE, TRIP_TRAVEL
 from server.devices.sim.simulator import Simulation
-from server.devices.sim.thermal import ThermalFault
 from server.devices.sim.tribology import MotionState
 from server.fluids import get_fluid
 from server.params import RigParams
@@ -108,6 +110,7 @@ CAPABILITIES: Final = (
     | Capability.TEMPERATURE_SENSOR
     | Capability.HEATER
     | Capability.AMBIENT_SENSOR
+    | Capability.CENTRING
 )
 CHUNK_TICKS: Final = 50  # control ticks per kernel call (5 ms at 10 kHz)
 STATUS_PERIOD_S: Final = 0.1
@@ -117,33 +120,6 @@ BAND_DWELL_S: Final = 0.5
 BAND_MIN_M: Final = 10e-6
 #: ``--speed max``: the simulation waits while this many page bytes wait for the link.
 MAX_SPEED_BACKLOG_BYTES: Final = 16 * 1024
-
-
-@dataclass
-class Faults:
-    """Fault injection. Times are seconds after the first accepted START (``None``: off)."""
-
-    corrupt_fraction: float = 0.0  # probability that a byte sent is replaced
-    drop_fraction: float = 0.0  # probability that a frame sent is lost (its seq is used)
-    stall_after_s: float | None = None  # freeze (no I/O, no loop) for stall_for_s
-    stall_for_s: float = 1.0
-    die_after_s: float | None = None  # os._exit: the port closes abruptly
-    ignore_heartbeats: bool = False  # HEARTBEAT frames do not feed the watchdog
-    protocol_version: int = PROTOCOL_VERSION  # version in HELLO and in every header sent
-    garbage_at_connect_s: float = 0.0  # random bytes instead of frames for this long
-    thermal: ThermalFault | None = None  # heater/sensor fault, at_s from each START
-
-
-@dataclass(frozen=True)
-class Bench:
-    """What the emulated rig holds: the simulated fluid (None: the lumped plant, no contact
-    potential channel), the seed of bath, film and air (the simulated rig's
-    ``SimulationOptions.seed``), and the pace: ``speed`` x real time, None = as fast as the
-    link takes the pages (``--speed max``)."""
-
-    fluid: str | None = None
-    seed: int = 0
-    speed: float | None = 1.0
 
 
 class DspEmulator:
@@ -221,6 +197,7 @@ class DspEmulator:
         self._band_since: int | None = None
         self._bath: DspBath | None = None
         self._motion_rel: int | None = None  # run tick of the motion start
+        self._centring: CentringMove | None = None  # the move before the drive, while it runs
         self._motion = MotionState(False)
 
     # -- helpers ------------------------------------------------------------------------
@@ -458,9 +435,28 @@ class DspEmulator:
             self.nack(seq, int(StartMotion.TYPE), ErrorCode.BUSY)
             return
         self.tx.replies.append(Ack(seq, int(StartMotion.TYPE)))
-        if self._motion_rel is not None:
-            return  # already driving: nothing to do
+        if self._motion_rel is not None or self._centring is not None:
+            return  # already driving or centring
+        self.sim.x_limit_m = c.travel_limit_m
+        if c.flags & ConfigFlags.CENTRE:
+            self._flush_pages(final=True)  # the move (or the drive) starts on a page of its own
+            bus = min(c.voltage_limit_v, self.rig.bus_voltage_v)
+            self._centring = CentringMove(self.sim, bus, self.sim.k - self._k_start)
+            self.say(f"CENTRING t={self.now_s():.4f} {self._centring.describe(self.rate_hz)}")
+            if self._centring.needed:
+                self.tx.slow.append(self._centring.message())
+                self.queue_status()
+                return
+        self._start_drive(c)
+
+    def _start_drive(self, c: Configure) -> None:
+        """The configured controller drives from the next tick (after the centring move)."""
         sim = self.sim
+        move, self._centring = self._centring, None
+        if move is not None:
+            self._flush_pages(final=True)  # the drive starts on a page of its own
+            self.tx.slow.append(move.message())
+            self.say(f"CENTRED t={self.now_s():.4f} {move.describe(self.rate_hz)}")
         sim.controller = make_controller(
             CONTROLLER_KINDS[c.controller],
             configure_gains(c),
@@ -473,7 +469,6 @@ class DspEmulator:
             antiwindup=bool(c.flags & ConfigFlags.ANTIWINDUP),
             t0_s=sim.k * self.period_s,
         )
-        sim.x_limit_m = c.travel_limit_m
         sim.refresh_substeps()
         self._motion_rel = sim.k - self._k_start
         self._motion = MotionState(True, 0.0, float(c.frequency_hz), self.normal_force_n)
@@ -501,6 +496,7 @@ class DspEmulator:
         """Output off now, travel guard disarmed, last partial page sent."""
         self.controller.stop_drive()
         self.sim.x_limit_m = math.inf
+        self._centring = None
         self._flush_pages(final=True)
 
     def _trip(self, bit: Trip, why: str) -> None:
@@ -550,7 +546,8 @@ class DspEmulator:
         k0 = sim.k
         streaming = self.state is State.RUNNING
         bath = self._bath_step(n) if streaming else None  # as the simulated rig: bench, then run
-        block = sim.run(n)
+        move = self._centring
+        block = move.run(sim, n) if move is not None else sim.run(n)
         if not streaming or bath is None:
             return
         d = block.data
@@ -587,6 +584,8 @@ class DspEmulator:
         if self._band_check(rel, d[OUT_AMP]):
             self._trip(Trip.AMPLITUDE_BAND, "amplitude_band")
             return
+        if move is not None and move.done and self.config is not None:
+            self._start_drive(self.config)
         self._flush_pages(final=False)
 
     def _bath_step(self, n: int) -> BathStep:

@@ -20,6 +20,7 @@ from server.devices.dsp.protocol import (
     SAMPLE_RECORD_LEN,
     SAMPLES_HEAD_LEN,
     Capability,
+    ConfigFlags,
     Configure,
     ErrorCode,
     FrameDecoder,
@@ -128,6 +129,8 @@ def check_configure(c: Configure, caps: Capability, rate_hz: int) -> tuple[int, 
         return _offset("frequency_hz"), f"frequency_hz={c.frequency_hz} above sample_rate_hz/4"
     if c.heater_on and not caps & Capability.HEATER:
         return _offset("flags"), "HEATER needs the HEATER capability"
+    if c.flags & ConfigFlags.CENTRE and not caps & Capability.CENTRING:
+        return _offset("flags"), "CENTRE needs the CENTRING capability"
     if c.decimation > 1 and not caps & Capability.DECIMATION:
         return _offset("decimation"), "decimation needs the DECIMATION capability"
     if c.heartbeat_timeout_ms > MAX_HEARTBEAT_TIMEOUT_MS:

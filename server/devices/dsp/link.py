@@ -31,6 +31,7 @@ import serial
 from server.devices.dsp.protocol import (
     LAYOUTS,
     Ack,
+    Centring,
     Configure,
     ErrorCode,
     FrameDecoder,
@@ -176,6 +177,9 @@ class DspLink:
 
     def _on_run_status_locked(self, msg: Status, now: float) -> None:
         """A STATUS arrived (after the link has recorded it)."""
+
+    def _on_centring_locked(self, msg: Centring) -> None:
+        """A CENTRING message arrived (the move before the drive started or ended)."""
 
     def _on_link_lost_locked(self, now: float) -> None:
         """The port failed; the link state is already down."""
@@ -543,6 +547,8 @@ class DspLink:
             self._on_samples_locked(msg, now)
         elif isinstance(msg, Slow):
             self._on_slow_locked(msg, now)
+        elif isinstance(msg, Centring):
+            self._on_centring_locked(msg)
         elif isinstance(msg, Status):
             self._on_status(msg, now)
         elif isinstance(msg, Ack | Nack):

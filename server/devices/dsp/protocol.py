@@ -186,6 +186,18 @@ SLOW_LAYOUT: Final = Layout(
         ("ambient_rh_pct", "f", "%", "air relative humidity; NaN: not measured"),
     ),
 )
+CENTRING_LAYOUT: Final = Layout(
+    "CENTRING",
+    (
+        ("start_index", "Q", "count", "control tick since START of the move's first tick"),
+        ("drive_index", "Q", "count", "drive's first tick (= motion_start_index); 2^64-1: moving"),
+        ("start_offset_m", "f", "m", "measured position at the move's start"),
+        ("offset_m", "f", "m", "measured position at its end"),
+        ("holding_v", "f", "V", "centring PI's holding voltage (integral share) at its end"),
+        ("result", "B", "CentringResult", "centred, or the timeout ended it"),
+        ("bursts", "B", "count", "relaxation bursts run"),
+    ),
+)
 STATUS_LAYOUT: Final = Layout(
     "STATUS",
     (
@@ -228,6 +240,7 @@ LAYOUTS: Final = MappingProxyType(
             SAMPLES_HEAD_LAYOUT,
             SAMPLE_RECORD_LAYOUT,
             SLOW_LAYOUT,
+            CENTRING_LAYOUT,
             STATUS_LAYOUT,
             ACK_LAYOUT,
             NACK_LAYOUT,
@@ -286,6 +299,7 @@ class MsgType(IntEnum):
     ACK = 0x04
     NACK = 0x05
     SLOW = 0x06
+    CENTRING = 0x07  # v2 addition: only to a host that set ConfigFlags.CENTRE
     CONFIGURE = 0x81
     START = 0x82
     STOP = 0x83
@@ -328,12 +342,21 @@ class ControllerCode(IntEnum):
 
 
 class ConfigFlags(IntFlag):
-    """CONFIGURE ``flags`` byte; bits 3..7 reserved (must be 0)."""
+    """CONFIGURE ``flags`` byte; bits 4..7 reserved (must be 0)."""
 
     NONE = 0
     ANTIWINDUP = 0x01  # clamp the integrators (coil: voltage limit; heater: duty 0..1)
     HAMMING_WINDOW = 0x02  # Hamming-windowed one-period DFT for the amplitude (else rectangular)
     HEATER = 0x04  # run the heater loop to heater_setpoint_c from START (clear: heater off)
+    CENTRE = 0x08  # centre the plate before the drive (Capability.CENTRING; CENTRING message)
+
+
+class CentringResult(IntEnum):
+    """CENTRING ``result`` byte."""
+
+    CENTRED = 0  # within the band, the holding force relaxed
+    TIMEOUT = 1  # the move's time limit ended it; the drive started anyway
+    MOVING = 2  # the move has started (drive_index = MOTION_NOT_STARTED); its end follows
 
 
 class State(IntEnum):
@@ -386,6 +409,7 @@ class Capability(IntFlag):
     HEATER = 1 << 8  # the bath heater loop (CONFIGURE flag HEATER accepted)
     CONTACT_POTENTIAL_SENSOR = 1 << 9  # contact_potential_v in SAMPLES is measured (else NaN)
     AMBIENT_SENSOR = 1 << 10  # ambient_temperature_c / ambient_rh_pct in SLOW are measured
+    CENTRING = 1 << 11  # centre before drive (CONFIGURE flag CENTRE accepted)
 
 
 #: Controller kinds <-> CONFIGURE ``controller`` codes: the one map.
@@ -671,7 +695,7 @@ def check_hello(msg: Hello, *, require: Capability = Capability.NONE) -> None:
 
 #: CONFIGURE flag bits defined in this version.
 CONFIG_FLAGS_DEFINED: Final = int(
-    ConfigFlags.ANTIWINDUP | ConfigFlags.HAMMING_WINDOW | ConfigFlags.HEATER
+    ConfigFlags.ANTIWINDUP | ConfigFlags.HAMMING_WINDOW | ConfigFlags.HEATER | ConfigFlags.CENTRE
 )
 #: CONFIGURE float fields that must be > 0; every other float field must be >= 0.
 _CONFIGURE_POSITIVE: Final = (
@@ -1062,6 +1086,69 @@ class Slow:
         return hash(self.payload())
 
 
+@dataclass(frozen=True, slots=True)
+class Centring:
+    """DSP -> host after START_MOTION of a run configured with ``ConfigFlags.CENTRE``: the
+    centring move before the drive (section 8.5b), once as it starts (``result`` MOVING,
+    ``drive_index`` :data:`MOTION_NOT_STARTED`) and once as it ends (CENTRED or TIMEOUT);
+    only the second when no move was needed (``drive_index`` = ``start_index``).
+
+    ``start_index`` / ``drive_index`` are control ticks since START (the clock of SAMPLES):
+    the move's first tick and the drive's first tick; the samples in between are the move's.
+    Offsets are measured positions (m) at the move's start and (so far) end, ``holding_v``
+    the centring PI's integral share (V), ``bursts`` the relaxation bursts run.
+    """
+
+    TYPE: ClassVar[MsgType] = MsgType.CENTRING
+    PAYLOAD_LEN: ClassVar[int] = CENTRING_LAYOUT.size
+    start_index: int
+    drive_index: int
+    start_offset_m: float
+    offset_m: float
+    holding_v: float
+    result: CentringResult = CentringResult.CENTRED
+    bursts: int = 0
+
+    def __post_init__(self) -> None:
+        lay = CENTRING_LAYOUT
+        _uint(lay, "start_index", self.start_index)
+        _uint(lay, "drive_index", self.drive_index)
+        if self.drive_index < self.start_index:
+            raise _bad_value(lay.offset("drive_index"), "drive_index before start_index")
+        for name in ("start_offset_m", "offset_m", "holding_v"):
+            _set(self, name, _f32(lay, name, getattr(self, name)))
+        result = _enum_value(CentringResult, lay, "result", self.result)
+        if (result == CentringResult.MOVING) != (self.drive_index == MOTION_NOT_STARTED):
+            raise _bad_value(
+                lay.offset("result"), f"{result!r} with drive_index {self.drive_index}"
+            )
+        _set(self, "result", result)
+        _uint(lay, "bursts", self.bursts)
+
+    @property
+    def centred(self) -> bool:
+        """True when the move reached the band with the holding force relaxed."""
+        return self.result == CentringResult.CENTRED
+
+    @property
+    def ended(self) -> bool:
+        """True for the message of the move's end (the drive starts at ``drive_index``)."""
+        return self.result != CentringResult.MOVING
+
+    def duration_s(self, sample_rate_hz: float) -> float:
+        """The ended move's length, s (0 while it moves)."""
+        return (self.drive_index - self.start_index) / sample_rate_hz if self.ended else 0.0
+
+    def payload(self) -> bytes:
+        """The 30-byte payload."""
+        return _pack(CENTRING_LAYOUT, self)
+
+    @classmethod
+    def from_payload(cls, payload: memoryview) -> Centring:
+        """Parse and validate a 30-byte payload."""
+        return cls(**_unpack(CENTRING_LAYOUT, payload))
+
+
 #: STATUS flag bits defined in this version.
 STATUS_FLAGS_DEFINED: Final = int(
     StatusFlags.CONFIGURED | StatusFlags.OUTPUT_ACTIVE | StatusFlags.HEATER_ACTIVE
@@ -1175,6 +1262,7 @@ Message: TypeAlias = (
     | Heartbeat
     | Samples
     | Slow
+    | Centring
     | Status
     | Ack
     | Nack
@@ -1189,6 +1277,7 @@ _DECODERS: Final[dict[int, Callable[[memoryview], Message]]] = {
     MsgType.HEARTBEAT: Heartbeat.from_payload,
     MsgType.SAMPLES: Samples.from_payload,
     MsgType.SLOW: Slow.from_payload,
+    MsgType.CENTRING: Centring.from_payload,
     MsgType.STATUS: Status.from_payload,
     MsgType.ACK: Ack.from_payload,
     MsgType.NACK: Nack.from_payload,

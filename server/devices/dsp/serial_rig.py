@@ -28,6 +28,7 @@ from server.devices.dsp.link import DspLink, LinkDown, LinkSettings, log
 from server.devices.dsp.protocol import (
     CONTROLLER_CODES,
     Capability,
+    Centring,
     ConfigFlags,
     Configure,
     Heartbeat,
@@ -196,6 +197,8 @@ class SerialDspRig(DspLink):
                 f"DSP firmware {hello.firmware_id!r} has no bath heater; "
                 f"fluid_temperature_c={config.fluid_temperature_c} cannot be held"
             )
+        if hello is not None and hello.capabilities & Capability.CENTRING:
+            msg = replace(msg, flags=msg.flags | ConfigFlags.CENTRE)  # centre before drive
         if status is not None and status.state in (State.TRIPPED, State.STOPPING):
             log.info("clearing the DSP's latched state %s before CONFIGURE", status.state.name)
             self._command(Stop(), on_ack=self._stop_acked)
@@ -397,6 +400,11 @@ class SerialDspRig(DspLink):
     def _on_slow_locked(self, msg: Slow, now: float) -> None:
         if self._streaming:
             self._stream.add_slow(msg)
+
+    def _on_centring_locked(self, msg: Centring) -> None:
+        if self._streaming:
+            self._stream.add_centring(msg)
+            self._cond.notify_all()
 
     def _on_run_status_locked(self, msg: Status, now: float) -> None:
         if self._streaming:
