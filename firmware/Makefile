@@ -12,7 +12,7 @@ WARN = -std=c11 -Wall -Wextra -Werror -Wpedantic -Wshadow -Wstrict-prototypes \
        -Wmissing-prototypes -Wcast-qual -Wconversion -Wno-sign-conversion
 # No -ffast-math: the control laws must round exactly like the host's (numba, no fastmath).
 OPT = -O2 -fno-fast-math -ffp-contract=off $(EXTRA)
-CORE_SRC = src/control.c src/crc32.c src/cobs.c src/heater.c src/dsp.c
+CORE_SRC = src/control.c src/centring.c src/crc32.c src/cobs.c src/heater.c src/dsp.c
 HOST_SRC = host/plant.c host/host_hal.c host/main.c
 HDRS = $(wildcard src/*.h host/*.h include/*.h)
 SAN = -fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer -g -O1

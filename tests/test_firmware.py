@@ -36,9 +36,17 @@ from server.devices.dsp import protocol as P
 from server.devices.dsp.emulator_io import HostDecoder
 from server.devices.dsp.serial_rig import SerialDspRig
 from server.devices.rig import DriveConfig
-from server.devices.sim.kernel import OUT_XM
+from server.devices.sim.centring import (
+    Centring,
+    apply_reference,
+    centring_controller,
+    holding_voltage_v,
+    run_centring,
+)
+from server.devices.sim.kernel import OUT_XM, quantise
 from server.devices.sim.simulator import Simulation
 from tests.conftest import Emulator, Server, start_server, wait_for
+from tests.test_serial_dsp import centred_drive, check_centred_drive, stop_during_centring
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -234,7 +242,7 @@ def _configure_payload(**over: Any) -> bytes:
 def test_bad_configure_is_nacked_at_the_offset_the_python_side_names(build: Path) -> None:
     nan = float("nan")
     codec_cases = [
-        dict(c=7), dict(fl=8), dict(dec=0), dict(hb=0), dict(kp=-1.0), dict(ki=nan),
+        dict(c=7), dict(fl=16), dict(dec=0), dict(hb=0), dict(kp=-1.0), dict(ki=nan),
         dict(kpb=float("inf")), dict(kib=-2.0), dict(f=0.0), dict(travel=0.0), dict(vlim=-1.0),
         dict(a=-1e-6), dict(va=-1.0), dict(a=2e-3), dict(va=50.0), dict(ramp=-0.1),
         dict(hsp=-1.0), dict(hsp=nan), dict(lim=0.0), dict(hkp=-0.1), dict(hti=0.0),
@@ -460,6 +468,70 @@ def test_fuzzed_frames_never_crash_and_every_bad_frame_is_counted(build: Path, s
 
 
 # ---------------------------------------------------------------------------------------------
+# Centring before drive: the C move against the Python one, same encoder sequence
+# ---------------------------------------------------------------------------------------------
+
+CENTRED_DAC = P.Configure(
+    controller=P.ControllerCode.DAC, frequency_hz=50.0, amplitude_m=200e-6, kp=5e3, ki=7e5,
+    kpb=3e3, kib=3e4, ramp_s=0.3,
+    flags=P.ConfigFlags.ANTIWINDUP | P.ConfigFlags.HAMMING_WINDOW | P.ConfigFlags.CENTRE,
+)  # fmt: skip
+
+
+def centring_sequence(c: P.Configure, x0_m: float, drive_s: float) -> np.ndarray:
+    """Encoder counts of the Python closed loop: the move from rest at ``x0_m`` (starting at
+    tick 0), then ``drive_s`` of ``c``'s drive."""
+    sim = Simulation(centring_controller(1e-4, min(c.voltage_limit_v, 42.0)))
+    sim.xs[0] = x0_m
+    move = Centring(1e-4, float(quantise(x0_m, P.POSITION_COUNT_M)), k0=0)
+    parts = [run_centring(sim, move, 30_000).data[OUT_XM]]
+    drive = python_controller(c)
+    drive.set_start_time(drive.cp, sim.k * 1e-4)
+    sim.controller = drive
+    parts.append(sim.run_for(drive_s).data[OUT_XM])
+    return np.rint(np.concatenate(parts) / P.POSITION_COUNT_M).astype(np.int32)
+
+
+def python_centring_then_drive(c: P.Configure, x: np.ndarray) -> tuple[np.ndarray, Centring]:
+    """The Python move (``server.devices.sim.centring``) sample by sample on the positions
+    ``x`` (m), then the drive with its clock from the drive's first tick: the voltages."""
+    ctrl = centring_controller(1e-4, min(c.voltage_limit_v, 42.0))
+    move = Centring(1e-4, float(x[0]), k0=0)
+    u: list[float] = []
+    k = 0
+    if abs(x[0]) > 5e-6:
+        while not move.done:
+            apply_reference(ctrl, move)
+            step = x[k : k + move.step_left]
+            u.extend(ctrl.step(k + j, float(v)) for j, v in enumerate(step))
+            k += step.size
+            move.feed(step, holding_voltage_v(ctrl))
+    drive = python_controller(c)
+    u.extend(drive.step(j, float(v)) for j, v in enumerate(x[k:]))
+    return np.array(u), move
+
+
+@pytest.mark.parametrize("x0_um", [-690.0, 482.0])
+def test_c_centring_move_gives_the_python_voltages(build: Path, x0_um: float) -> None:
+    counts = centring_sequence(CENTRED_DAC, x0_um * 1e-6, 1.0)
+    x = counts.astype(np.float64) * P.POSITION_COUNT_M
+    u_py, move = python_centring_then_drive(CENTRED_DAC, x)
+    out = c_trace(host_bin(build), CENTRED_DAC, counts)
+    assert out.shape == (counts.size, 2) and np.all(np.isfinite(out))
+    assert move.centred and move.bursts >= 1  # the sequence really runs a relaxation burst
+    n = move.n
+    du_move = np.abs(out[:n, 0] - u_py[:n])
+    du_drive = np.abs(out[n:, 0] - u_py[n:])
+    print(
+        f"centring from {x0_um} um: {n} ticks, {move.bursts} burst(s), max |u_C - u_Py| = "
+        f"{du_move.max():.3e} V over the move (|u| up to {np.abs(u_py[:n]).max():.1f} V), "
+        f"{du_drive.max():.3e} V over the drive after it"
+    )
+    assert np.abs(u_py[:n]).max() > 1.0
+    assert du_move.max() < 1e-9 and du_drive.max() < 1e-9
+
+
+# ---------------------------------------------------------------------------------------------
 # End to end: hfrr serve --rig serial --port-url <pty of the host firmware>
 # ---------------------------------------------------------------------------------------------
 
@@ -661,3 +733,28 @@ def test_c_heater_loop_gives_the_python_heater_loop_duties(build: Path) -> None:
             print(f"heater loop sp={setpoint} aw={antiwindup}: max |duty_C - duty_Py| = {diff:.3g}")
             assert diff == 0.0  # the same double arithmetic, statement by statement
             assert want.min() == 0.0 and want.max() == 1.0  # both clamps were exercised
+
+
+def test_firmware_centres_a_plate_left_off_centre_before_the_drive(firmware: Firmware) -> None:
+    rig = SerialDspRig(firmware.path)
+    rig.connect()
+    try:
+        blocks, t_motion = centred_drive(rig, 2.4)
+    finally:
+        rig.close()
+    r = check_centred_drive(blocks, t_motion)
+    assert re.search(r"^CENTRED .*result=centred", firmware.text(), re.M)
+    print(f"firmware centring: {r}")
+
+
+def test_stop_during_the_firmware_centring_switches_the_coil_off(firmware: Firmware) -> None:
+    rig = SerialDspRig(firmware.path)
+    rig.connect()
+    try:
+        stop_during_centring(rig)
+    finally:
+        rig.close()
+    text = firmware.text()
+    after = text[text.rindex("\nCENTRING ") :]
+    assert re.search(r"^STOP .*from=running driving=False$", after, re.M)
+    assert "START_MOTION" not in after and "CENTRED" not in after  # the drive never started

@@ -171,6 +171,18 @@ void hal_event(const hfrr_dsp *d, hfrr_event ev, uint32_t value)
         fprintf(f, "OUTPUT_OFF t=%.4f run_t=%.4f driving=%s\n", t,
                 (double)d->k / HFRR_SAMPLE_RATE_HZ, drv);
         break;
+    case HFRR_EV_CENTRING:
+        if (value == 0u) {
+            fprintf(f, "CENTRING t=%.4f x0_um=%.1f\n", t, (double)d->cen.start_x * 1e6);
+        } else {
+            fprintf(f,
+                    "CENTRED t=%.4f result=%s x0_um=%.1f x_um=%.1f holding_v=%.3f "
+                    "duration_s=%.4f bursts=%u\n",
+                    t, d->cen.centred ? "centred" : "timeout", (double)d->cen.start_x * 1e6,
+                    (double)d->cen.last_x * 1e6, (double)d->cen.holding_v,
+                    (double)d->cen.n / HFRR_SAMPLE_RATE_HZ, d->cen.bursts);
+        }
+        break;
     }
     fflush(f);
 }

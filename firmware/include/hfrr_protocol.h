@@ -91,6 +91,7 @@
 
 #define HFRR_CENTRING_CENTRED 0u
 #define HFRR_CENTRING_TIMEOUT 1u
+#define HFRR_CENTRING_MOVING 2u
 
 /* HEADER: 8 octets */
 #define HFRR_HEADER_LEN 8u
@@ -158,7 +159,7 @@
 /* CENTRING: 30 octets */
 #define HFRR_CENTRING_LEN 30u
 #define HFRR_CENTRING_START_INDEX 0u /* u64, count: control tick since START of the move's first tick */
-#define HFRR_CENTRING_DRIVE_INDEX 8u /* u64, count: tick of the drive's first tick (= motion_start_index) */
+#define HFRR_CENTRING_DRIVE_INDEX 8u /* u64, count: drive's first tick (= motion_start_index); 2^64-1: moving */
 #define HFRR_CENTRING_START_OFFSET_M 16u /* f32, m: measured position at the move's start */
 #define HFRR_CENTRING_OFFSET_M 20u /* f32, m: measured position at its end */
 #define HFRR_CENTRING_HOLDING_V 24u /* f32, V: centring PI's holding voltage (integral share) at its end */

@@ -66,6 +66,26 @@ static void push_slow(hfrr_dsp *d, uint64_t k, hfrr_real fluid_c)
     d->slow_head = next;
 }
 
+/* CENTRING (section 8.5b): the move started (drive index not yet known) or ended. */
+static void push_centring(hfrr_dsp *d, int ended)
+{
+    hfrr_centring_msg *m;
+    const hfrr_centring *c = &d->cen;
+    uint32_t next = (d->centring_head + 1u) % HFRR_CENTRING_RING;
+    if (next == d->centring_tail) d->centring_tail = (d->centring_tail + 1u) % HFRR_CENTRING_RING;
+    m = &d->centrings[d->centring_head];
+    m->start_index = d->centre_k;
+    m->drive_index = ended ? d->centre_k + c->n : HFRR_MOTION_NOT_STARTED;
+    m->start_offset_m = (float)c->start_x;
+    m->offset_m = (float)c->last_x;
+    m->holding_v = (float)c->holding_v;
+    m->result = !ended ? HFRR_CENTRING_MOVING
+                       : (c->centred ? HFRR_CENTRING_CENTRED : HFRR_CENTRING_TIMEOUT);
+    m->bursts = c->bursts > 255u ? 255u : c->bursts;
+    d->centring_head = next;
+    hal_event(d, HFRR_EV_CENTRING, ended ? 1u : 0u);
+}
+
 static void heater_off(hfrr_dsp *d)
 {
     d->heater.enabled = 0;
@@ -96,6 +116,7 @@ static void publish_page(hfrr_dsp *d)
 void hfrr_dsp_coil_off(hfrr_dsp *d)
 {
     d->driving = 0;
+    d->centring = 0;
     d->ramping_down = 0;
     d->last_u = HFRR_R(0.0);
     hal_coil_write(HFRR_R(0.0), d->vbus, 0);
@@ -116,7 +137,7 @@ static void trip(hfrr_dsp *d, uint32_t bit, int ramp)
     d->trip_mask |= bit;
     d->state = HFRR_STATE_TRIPPED;
     heater_off(d);
-    if (ramp && d->driving && d->cfg.ramp_s > 0.0f) {
+    if (ramp && d->driving && !d->centring && d->cfg.ramp_s > 0.0f) {
         if (!d->ramping_down) begin_ramp_down(d);
     } else if (d->driving) {
         hfrr_dsp_coil_off(d);
@@ -199,10 +220,60 @@ static void interlocks_before(hfrr_dsp *d, hfrr_real x)
         trip(d, HFRR_TRIP_TRAVEL, 0);
 }
 
+/* The measured coil voltage beyond 1.1 x the clamp for OVERVOLTAGE_TICKS ticks. */
+static int coil_over(hfrr_dsp *d)
+{
+    hfrr_real coil = hal_adc_read(HFRR_ADC_COIL_V);
+    d->coil_over_ticks =
+        (coil > HFRR_R(1.1) * d->vbus || coil < -HFRR_R(1.1) * d->vbus) ? d->coil_over_ticks + 1u
+                                                                       : 0u;
+    return d->coil_over_ticks >= OVERVOLTAGE_TICKS;
+}
+
+static void start_drive(hfrr_dsp *d);
+
+/* A tick of the centring move (section 8.5b) after the interlocks; returns 0 when the move
+ * was not needed (the drive takes this tick). The move ends on a page of its own. */
+static int centring_tick(hfrr_dsp *d, int32_t counts, hfrr_real x)
+{
+    hfrr_ctrl_out out;
+    hfrr_real u;
+    if (d->centring == 1) { /* the first tick after START_MOTION */
+        d->centring = 2;
+        if (!hfrr_centring_begin(&d->cen, &d->es, d->vbus, x)) {
+            push_centring(d, 1);
+            start_drive(d);
+            return 0;
+        }
+        push_centring(d, 0);
+    }
+    out = hfrr_centring_step(&d->cen, &d->es, x);
+    d->last_u_cmd = out.u_cmd;
+    d->last_amp = out.amp_m;
+    u = out.u_cmd > d->vbus ? d->vbus : (out.u_cmd < -d->vbus ? -d->vbus : out.u_cmd);
+    if (!isfinite(u) || !isfinite(out.amp_m)) {
+        trip(d, HFRR_TRIP_INTERNAL, 0);
+        record(d, counts, HFRR_R(0.0), HFRR_R(0.0));
+        publish_page(d);
+        return 1;
+    }
+    hal_coil_write(u, d->vbus, 1);
+    d->last_u = u;
+    record(d, counts, u, out.amp_m);
+    if (coil_over(d)) trip(d, HFRR_TRIP_OVERVOLTAGE, 0);
+    d->k++;
+    if (d->driving && hfrr_centring_done(&d->cen)) {
+        publish_page(d);
+        push_centring(d, 1);
+        start_drive(d);
+    }
+    return 1;
+}
+
 void hfrr_dsp_tick(hfrr_dsp *d)
 {
     int32_t counts;
-    hfrr_real x, u, coil;
+    hfrr_real x, u;
     hfrr_ctrl_out out;
     d->tick++;
     if (!d->driving) {
@@ -223,6 +294,10 @@ void hfrr_dsp_tick(hfrr_dsp *d)
     if (!d->driving) { /* tripped off in this tick: the tick's record goes out with u = 0 */
         record(d, counts, HFRR_R(0.0), d->last_amp);
         publish_page(d);
+        hfrr_heater_step(d);
+        return;
+    }
+    if (d->centring && centring_tick(d, counts, x)) {
         hfrr_heater_step(d);
         return;
     }
@@ -249,11 +324,7 @@ void hfrr_dsp_tick(hfrr_dsp *d)
     hal_coil_write(u, d->vbus, 1);
     d->last_u = u;
     record(d, counts, u, out.amp_m);
-    coil = hal_adc_read(HFRR_ADC_COIL_V);
-    d->coil_over_ticks =
-        (coil > HFRR_R(1.1) * d->vbus || coil < -HFRR_R(1.1) * d->vbus) ? d->coil_over_ticks + 1u
-                                                                       : 0u;
-    if (d->coil_over_ticks >= OVERVOLTAGE_TICKS) trip(d, HFRR_TRIP_OVERVOLTAGE, 0);
+    if (coil_over(d)) trip(d, HFRR_TRIP_OVERVOLTAGE, 0);
     else if (band_lost(d, out.amp_m)) trip(d, HFRR_TRIP_AMPLITUDE_BAND, 0);
     d->k++;
     hfrr_heater_step(d);
@@ -307,7 +378,8 @@ static int check_configure(const hfrr_config *c)
     size_t n;
     hfrr_real frac;
     if (c->controller > HFRR_CTRL_DAC) return HFRR_CONFIGURE_CONTROLLER;
-    if (c->flags & ~(uint32_t)(HFRR_CFG_ANTIWINDUP | HFRR_CFG_HAMMING_WINDOW | HFRR_CFG_HEATER))
+    if (c->flags & ~(uint32_t)(HFRR_CFG_ANTIWINDUP | HFRR_CFG_HAMMING_WINDOW | HFRR_CFG_HEATER |
+                               HFRR_CFG_CENTRE))
         return HFRR_CONFIGURE_FLAGS;
     if (c->decimation < 1u) return HFRR_CONFIGURE_DECIMATION;
     if (c->heartbeat_timeout_ms < 1u) return HFRR_CONFIGURE_HEARTBEAT_TIMEOUT_MS;
@@ -471,6 +543,8 @@ static void on_start(hfrr_dsp *d, uint32_t seq)
     hfrr_heater_reset(&d->heater);
     hfrr_temp_checks_reset(&d->tchk);
     d->slow_head = d->slow_tail = 0u;
+    d->centring_head = d->centring_tail = 0u;
+    d->centring = 0;
     d->band_since = 0u;
     d->coil_over_ticks = 0u;
     d->k = 0u;
@@ -488,15 +562,11 @@ static void on_start(hfrr_dsp *d, uint32_t seq)
     hal_event(d, HFRR_EV_START, 0u);
 }
 
-static void on_start_motion(hfrr_dsp *d, uint32_t seq)
+/* The configured controller drives from this tick on (after the centring move, if any). */
+static void start_drive(hfrr_dsp *d)
 {
-    if (d->state != HFRR_STATE_RUNNING) {
-        push_reply(d, seq, HFRR_MSG_START_MOTION, HFRR_ERR_BUSY, 0u);
-        return;
-    }
-    push_reply(d, seq, HFRR_MSG_START_MOTION, 0u, 0u);
-    if (d->driving) return; /* already driving */
     hfrr_ctrl_reset(&d->cp, &d->cs, &d->es);
+    d->centring = 0;
     d->motion_k = d->k;
     d->band_start_k = d->k + (uint64_t)floor(((double)d->cfg.ramp_s + HFRR_BAND_SETTLE_S) *
                                                  (double)HFRR_SAMPLE_RATE_HZ + 0.5);
@@ -506,6 +576,25 @@ static void on_start_motion(hfrr_dsp *d, uint32_t seq)
     push_slow(d, d->k, d->last_fluid_c); /* announces motion_start_index (section 8.5a) */
     push_status(d);
     hal_event(d, HFRR_EV_START_MOTION, 0u);
+}
+
+static void on_start_motion(hfrr_dsp *d, uint32_t seq)
+{
+    if (d->state != HFRR_STATE_RUNNING) {
+        push_reply(d, seq, HFRR_MSG_START_MOTION, HFRR_ERR_BUSY, 0u);
+        return;
+    }
+    push_reply(d, seq, HFRR_MSG_START_MOTION, 0u, 0u);
+    if (d->driving) return; /* already driving (or centring) */
+    if (d->cfg.flags & HFRR_CFG_CENTRE) { /* the move first, from the next tick (8.5b) */
+        publish_page(d);
+        d->centring = 1;
+        d->centre_k = d->k;
+        d->driving = 1;
+        push_status(d);
+        return;
+    }
+    start_drive(d);
 }
 
 static void on_stop(hfrr_dsp *d, uint32_t seq)
@@ -518,7 +607,7 @@ static void on_stop(hfrr_dsp *d, uint32_t seq)
         if (!d->driving) { /* the coil was never driven: the test ends here */
             publish_page(d);
             d->state = HFRR_STATE_IDLE;
-        } else if (d->cfg.ramp_s > 0.0f) {
+        } else if (d->cfg.ramp_s > 0.0f && !d->centring) {
             begin_ramp_down(d);
             d->state = HFRR_STATE_STOPPING;
         } else {
@@ -671,6 +760,19 @@ static size_t build_payload(hfrr_dsp *d, uint32_t *type)
         hfrr_put_u32(p + HFRR_HELLO_SAMPLE_RATE_HZ, HFRR_SAMPLE_RATE_HZ);
         *type = HFRR_MSG_HELLO;
         return HFRR_HELLO_LEN;
+    }
+    if (d->centring_tail != d->centring_head) {
+        const hfrr_centring_msg *m = &d->centrings[d->centring_tail];
+        hfrr_put_u64(p + HFRR_CENTRING_START_INDEX, m->start_index);
+        hfrr_put_u64(p + HFRR_CENTRING_DRIVE_INDEX, m->drive_index);
+        hfrr_put_f32(p + HFRR_CENTRING_START_OFFSET_M, m->start_offset_m);
+        hfrr_put_f32(p + HFRR_CENTRING_OFFSET_M, m->offset_m);
+        hfrr_put_f32(p + HFRR_CENTRING_HOLDING_V, m->holding_v);
+        hfrr_put_u8(p + HFRR_CENTRING_RESULT, m->result);
+        hfrr_put_u8(p + HFRR_CENTRING_BURSTS, m->bursts);
+        d->centring_tail = (d->centring_tail + 1u) % HFRR_CENTRING_RING;
+        *type = HFRR_MSG_CENTRING;
+        return HFRR_CENTRING_LEN;
     }
     if (d->status_tail != d->status_head) {
         const hfrr_status *s = &d->statuses[d->status_tail];

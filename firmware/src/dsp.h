@@ -14,6 +14,7 @@
 #define HFRR_DSP_H
 
 #include "../include/hfrr_protocol.h"
+#include "centring.h"
 #include "control.h"
 #include "heater.h"
 #include "hfrr_types.h"
@@ -24,10 +25,11 @@
 #define HFRR_REPLY_RING 16u /* ACK/NACK waiting */
 #define HFRR_STATUS_RING 4u /* STATUS snapshots waiting */
 #define HFRR_SLOW_RING 8u   /* SLOW snapshots waiting */
+#define HFRR_CENTRING_RING 4u /* CENTRING messages waiting */
 #define HFRR_ACCEPTED_CAPS                                                                   \
     (HFRR_CAP_OPEN_LOOP | HFRR_CAP_PI | HFRR_CAP_PR | HFRR_CAP_DAC | HFRR_CAP_FRICTION_SENSOR | \
      HFRR_CAP_NORMAL_FORCE_SENSOR | HFRR_CAP_DECIMATION | HFRR_CAP_TEMPERATURE_SENSOR |       \
-     HFRR_CAP_HEATER | HFRR_CAP_AMBIENT_SENSOR)
+     HFRR_CAP_HEATER | HFRR_CAP_AMBIENT_SENSOR | HFRR_CAP_CENTRING)
 #define HFRR_SLOW_PERIOD_TICKS (HFRR_SAMPLE_RATE_HZ / HFRR_SLOW_RATE_HZ)
 
 /* A CONFIGURE as received (float fields are the f32 values of the wire). */
@@ -53,6 +55,12 @@ typedef struct {
 } hfrr_slow;
 
 typedef struct {
+    uint64_t start_index, drive_index;
+    float start_offset_m, offset_m, holding_v;
+    uint32_t result, bursts;
+} hfrr_centring_msg;
+
+typedef struct {
     uint64_t first_sample_index;
     uint32_t count, decimation;
     hfrr_octet records[HFRR_MAX_SAMPLES_PER_PAGE * HFRR_SAMPLE_RECORD_LEN];
@@ -68,7 +76,8 @@ typedef enum {
     HFRR_EV_STOP,           /* value = state it stopped from */
     HFRR_EV_TRIP,           /* value = trip bit */
     HFRR_EV_HEARTBEAT_LOST, /* value = silent ticks */
-    HFRR_EV_OUTPUT_OFF      /* a ramp-down reached 0 */
+    HFRR_EV_OUTPUT_OFF,     /* a ramp-down reached 0 */
+    HFRR_EV_CENTRING,       /* the centring move started (value 0) or ended (value 1) */
 } hfrr_event;
 
 typedef struct {
@@ -90,6 +99,9 @@ typedef struct hfrr_dsp {
     hfrr_sdft es;
     uint64_t k;               /* ticks since START */
     uint64_t motion_k;        /* k of the motion start (HFRR_MOTION_NOT_STARTED before) */
+    int centring;             /* the centring move before the drive runs (flag CENTRE) */
+    uint64_t centre_k;        /* k of the move's first tick */
+    hfrr_centring cen;
     uint64_t bath_k;          /* heater-step ticks since START (= k of the same tick) */
     hfrr_heater heater;       /* bath heater loop (10 Hz) */
     hfrr_temp_checks tchk;
@@ -122,6 +134,8 @@ typedef struct hfrr_dsp {
     uint32_t status_head, status_tail;
     hfrr_slow slows[HFRR_SLOW_RING];
     uint32_t slow_head, slow_tail;
+    hfrr_centring_msg centrings[HFRR_CENTRING_RING];
+    uint32_t centring_head, centring_tail;
     uint32_t hello_pending;
     uint32_t last_status_tick;
     uint32_t seq;
