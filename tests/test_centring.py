@@ -8,7 +8,7 @@ from rest (the simulated convergence times are compared, not wall time).
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
@@ -24,7 +24,7 @@ from server.devices.sim.centring import (
 from server.devices.sim.plant import X_Z
 from server.devices.sim.simulator import Simulation
 from server.params import PlantParams
-from tests.conftest import Server, start_server, wait_for
+from tests.conftest import Emulator, Server, start_server, wait_for
 
 DAC_50_200 = {"controller": "dac", "frequency_hz": 50, "amplitude_um": 200, "ramp_s": 0.3}
 TERMINAL = {"completed", "stopped", "aborted", "tripped", "failed"}
@@ -37,6 +37,11 @@ def srv(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
     s.stop()
 
 
+def ended_run(run: dict[str, Any]) -> dict[str, Any] | None:
+    """The run's record once its end is stored (summary and a terminal outcome), else None."""
+    return run if run.get("summary") and run.get("outcome") in TERMINAL else None
+
+
 def run_to_end(s: Server, spec: dict[str, Any]) -> dict[str, Any]:
     """Start ``spec``, wait for its end; the run's record (spec, summary, events)."""
     with s.op() as c:
@@ -45,12 +50,31 @@ def run_to_end(s: Server, spec: dict[str, Any]) -> dict[str, Any]:
         run_id = r.json()["run"]["run_id"]
         wait_for(lambda: c.get("/api/rig").json()["state"]["state"] in TERMINAL, timeout=120)
         wait_for(lambda: c.get(f"/api/runs/{run_id}").status_code == 200)
-        run: dict[str, Any] = wait_for(
-            lambda: (lambda j: j if j.get("summary") else None)(c.get(f"/api/runs/{run_id}").json())
-        )
+        run: dict[str, Any] = wait_for(lambda: ended_run(c.get(f"/api/runs/{run_id}").json()))
         cycles = c.get(f"/api/runs/{run_id}/cycles").json()["columns"]
     run["cycles"] = cycles
     return run
+
+
+#: an unstable PR run: trips ``travel`` at 800 µm, and friction holds the plate off centre
+UNSTABLE = {
+    "controller": "pr",
+    "gains": {"kp": 2e5, "ki": 1e6},
+    "frequency_hz": 50,
+    "amplitude_um": 200,
+    "ramp_s": 0,
+    "duration_s": 30,
+    "limits": {"travel_limit_um": 800},
+}
+
+
+def trip_off_centre(s: Server, **over: Any) -> None:
+    """A travel trip (acknowledged): the plate rests far off centre."""
+    tripped = run_to_end(s, {**UNSTABLE, **over})
+    trips = [e for e in tripped["events"] if e["type"] == "trip"]
+    assert trips and trips[0]["reason"] == "travel", tripped["events"]
+    with s.op() as c:
+        assert c.post("/api/rig/acknowledge").json()["state"]["state"] == "idle"
 
 
 def centring_event(run: dict[str, Any]) -> dict[str, float]:
@@ -69,20 +93,7 @@ def test_after_a_travel_trip_the_next_run_starts_centred_and_converges_as_from_r
     t_rest = rest["summary"]["t_converge_s"]
     assert t_rest is not None
 
-    unstable = {
-        "controller": "pr",
-        "gains": {"kp": 2e5, "ki": 1e6},
-        "frequency_hz": 50,
-        "amplitude_um": 200,
-        "ramp_s": 0,
-        "duration_s": 30,
-        "limits": {"travel_limit_um": 800},
-    }
-    tripped = run_to_end(srv, unstable)
-    trips = [e for e in tripped["events"] if e["type"] == "trip"]
-    assert trips and trips[0]["reason"] == "travel"
-    with srv.op() as c:
-        assert c.post("/api/rig/acknowledge").json()["state"]["state"] == "idle"
+    trip_off_centre(srv)
 
     after = run_to_end(srv, {**DAC_50_200, "duration_s": 3.0})
     move = centring_event(after)
@@ -148,3 +159,26 @@ def test_without_relaxation_the_held_force_springs_the_plate_back() -> None:
     # elastic to first order; on the way back the bristles also slip (dz/dx = 1 + sigma0 z / S
     # > 1), so the plate moves somewhat less than the elastic figure
     assert -spring_back_m * moved_m > 0 and 0.75 < moved_m / -spring_back_m <= 1.0
+
+
+def test_over_the_dsp_emulator_the_run_records_the_centring_move(
+    emulated_server: Callable[..., tuple[Emulator, Server]],
+) -> None:
+    """``hfrr serve --rig serial`` on the emulator (a real pty): after a travel trip the DSP
+    centres the plate before the drive and the run records the move as on the simulated rig."""
+    emu, srv = emulated_server()
+    trip_off_centre(srv)
+    after = run_to_end(srv, {**DAC_50_200, "duration_s": 1.5})
+    move = centring_event(after)
+    assert abs(move["start_offset_um"]) > 100
+    assert move["centred"] == 1.0 and abs(move["offset_um"]) <= 5.0
+    assert abs(move["holding_v"]) <= RELAXED_V and 0 < move["duration_s"] < 2.0
+    first_offset_um = after["cycles"]["offset_um"][0]
+    assert abs(first_offset_um) <= 10.0, first_offset_um
+    assert after["summary"]["t_converge_s"] is not None
+    assert "CENTRED" in emu.text()
+    t_conv = after["summary"]["t_converge_s"]
+    print(
+        f"emulator run: centring {move}, first cycle offset {first_offset_um:.1f} um, "
+        f"t_converge {t_conv} s"
+    )

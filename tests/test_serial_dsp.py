@@ -254,12 +254,13 @@ def check_centred_drive(blocks: list[SampleBlock], t_motion: float) -> dict[str,
     assert abs(r["start_offset_um"]) > 100  # the trip left it far off centre
     assert r["centred"] == 1.0 and abs(r["offset_um"]) <= 5.0
     assert abs(r["holding_v"]) <= RELAXED_V and r["relax_bursts"] >= 1
-    move = [b for b in blocks if b.centring]
-    t_move = column(move, "t_s")
-    assert t_move.size == round(r["duration_s"] * 1e4)  # every tick of the move, flagged
-    assert t_move[-1] < t_motion <= t_move[-1] + 1.5e-4  # the drive follows it at once
-    assert np.max(np.abs(column(move, "voltage_v"))) > 1.0  # the coil moved the plate
-    assert abs(column(move, "position_m")[0]) > 100e-6
+    before = [b for b in blocks if b.centring]  # the move, and any rest samples before it
+    t_before = column(before, "t_s")
+    assert t_before[-1] < t_motion <= t_before[-1] + 1.5e-4  # the drive follows it at once
+    in_move = t_before >= t_motion - r["duration_s"] - 1e-9
+    assert np.count_nonzero(in_move) == round(r["duration_s"] * 1e4)  # every tick, flagged
+    assert np.max(np.abs(column(before, "voltage_v")[in_move])) > 1.0  # the coil moved it
+    assert abs(column(before, "position_m")[in_move][0]) > 100e-6
     drive = [b for b in blocks if not b.centring and b.columns["t_s"][0] >= t_motion]
     x = column(drive, "position_m")
     assert x.size > 10_000

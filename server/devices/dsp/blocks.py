@@ -13,9 +13,10 @@ SLOW messages (10 Hz) become ``SampleBlock.slow`` rows (``SLOW_COLUMNS``, ``t_s`
 clock as the samples); a row rides on the first block whose last sample is at or after it,
 and every row still waiting rides on the block that carries a trip (the reading that tripped).
 
-CENTRING messages (a run configured with ``ConfigFlags.CENTRE``) mark the samples of the
-centring move before the drive: ticks in [``start_index``, ``drive_index``) go out on blocks
-with ``SampleBlock.centring`` set (a block never mixes them with others), and the move's
+CENTRING messages (a run configured with ``ConfigFlags.CENTRE``) mark the samples before the
+drive: once the first has arrived, ticks before ``drive_index`` (the move's from
+``start_index``, and any earlier ones still in flight) go out on blocks with
+``SampleBlock.centring`` set (a block never mixes them with others), and the move's
 result rides as ``SampleBlock.centred`` on the block that reaches its end (or the next one).
 
 A jump in the sample index ends a block; the next starts after it, and the loss is counted.
@@ -224,9 +225,11 @@ class PageStream:
             }
 
     def _is_centring(self, index: int) -> bool:
-        """DSP tick ``index`` is a sample of the centring move."""
+        """DSP tick ``index`` comes before the drive of a run that centres: the move's, or
+        one at rest still on its way when START_MOTION took effect (the first CENTRING
+        message overtakes those pages). Neither may start the run's clock."""
         m = self._centring
-        return m is not None and m.start_index <= index < m.drive_index
+        return m is not None and index < m.drive_index
 
     def _take_centred(self, centring: bool, next_index: int) -> dict[str, float]:
         """The move's result, once: on its last centring block or the first one after."""
