@@ -46,7 +46,13 @@ from server.devices.sim.centring import (
 from server.devices.sim.kernel import OUT_XM, quantise
 from server.devices.sim.simulator import Simulation
 from tests.conftest import Emulator, Server, start_server, wait_for
-from tests.test_serial_dsp import centred_drive, check_centred_drive, stop_during_centring
+from tests.test_serial_dsp import (
+    DEAF_DSP_ARGS,
+    centred_drive,
+    check_centred_drive,
+    heartbeat_lost_during_centring,
+    stop_during_centring,
+)
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -758,3 +764,18 @@ def test_stop_during_the_firmware_centring_switches_the_coil_off(firmware: Firmw
     after = text[text.rindex("\nCENTRING ") :]
     assert re.search(r"^STOP .*from=running driving=False$", after, re.M)
     assert "START_MOTION" not in after and "CENTRED" not in after  # the drive never started
+
+
+def test_heartbeat_loss_during_the_firmware_centring_trips_with_the_coil_off(
+    build: Path,
+) -> None:
+    fw = Firmware(host_bin(build), *DEAF_DSP_ARGS)
+    try:
+        rig = SerialDspRig(fw.path)
+        rig.connect()
+        try:
+            heartbeat_lost_during_centring(rig, fw.text)
+        finally:
+            rig.close()
+    finally:
+        fw.stop()

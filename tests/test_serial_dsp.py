@@ -319,6 +319,40 @@ def test_stop_during_the_centring_move_switches_the_coil_off(
     assert "START_MOTION" not in after and "CENTRED" not in after  # the drive never started
 
 
+#: a DSP whose watchdog only commands feed, and times out 200 ms after the last: the move
+#: after START_MOTION (0.34 s from a travel trip's rest) outlasts it
+DEAF_DSP_ARGS = ("--ignore-heartbeats", "--heartbeat-timeout-ms", "200")
+
+
+def heartbeat_lost_during_centring(rig: SerialDspRig, text: Callable[[], str]) -> None:
+    """A travel trip, then a DAC run whose centring move the heartbeat watchdog ends: the run
+    trips ``heartbeat_lost``, the coil is off and no drive followed (``text``: the DSP's log)."""
+    trip_off_centre(rig)
+    rig.configure(DAC_CONFIG)
+    rig.start()
+    rig.start_motion()
+    blocks = collect(rig, 3.0)
+    assert blocks[-1].trip == "heartbeat_lost"
+    assert not any(b.centred for b in blocks)  # the move never ended
+    assert not rig.health().driving
+    log = text()
+    after = log[log.rindex("\nCENTRING ") :]
+    assert re.search(r"^HEARTBEAT_LOST .*driving=False", after, re.M)
+    assert "START_MOTION" not in after and "CENTRED" not in after
+
+
+def test_heartbeat_loss_during_the_centring_move_trips_with_the_coil_off(
+    emulators: Callable[..., Emulator],
+) -> None:
+    emu = emulators(*DEAF_DSP_ARGS)
+    rig = SerialDspRig(emu.path)
+    rig.connect()
+    try:
+        heartbeat_lost_during_centring(rig, emu.text)
+    finally:
+        rig.close()
+
+
 def test_heartbeat_lost_on_the_dsp_trips_the_run(emulators: Callable[..., Emulator]) -> None:
     emu = emulators("--ignore-heartbeats")
     blocks, _ = run_dac(emu.path, 3.0)
