@@ -563,12 +563,16 @@ def test_end_to_end_run_logged_then_dsp_killed_trips_link_lost(
         assert health["counters"]["crc_errors"] == 0 and health["counters"]["frames_ok"] > 500
         assert not health["driving"]
         times = csv_times(run_log(srv, run_id)[1])
-        assert times.size == pytest.approx(30_000, abs=2)
+        # the drive's 3 s from t = 0; before it, the samples of START_MOTION's way to the DSP
+        # (and of a centring move, none here: the plate rests on centre), as on the sim rig
+        assert np.count_nonzero(times >= 0.0) == pytest.approx(30_000, abs=2)
+        assert np.all(np.diff(times) > 0) and times[0] > -0.5
 
         # (d) the DSP dies mid-run: link_lost within 200 ms, data up to the loss kept
         with ws_connect(srv) as ws:
             run_id = start_run(srv, {**DAC_SPEC, "duration_s": 30.0})
-            start_at, _ = emu.wait_line(lambda s: s.startswith("START "), nth=2)
+            # the run's clock starts with the drive (the DSP's START_MOTION line)
+            start_at, _ = emu.wait_line(lambda s: s.startswith("START_MOTION "), nth=2)
             until(ws, lambda m: m["type"] == "cycles" and m["metrics"][-1]["t_s"] >= 1.0)
             t_kill = time.monotonic()
             emu.kill()
