@@ -106,7 +106,8 @@ class SampleBlock:
     ``contact_potential_v`` column gets one of NaN (the rig has no contact channel).
     ``centring`` marks samples of the centring move before the drive (the drive starts with
     the first block without it); ``centred`` holds the move's result on its last block
-    (``duration_s``, ``offset_um``, ``start_offset_um``, ``centred`` 1/0).
+    (``duration_s``, ``offset_um``, ``start_offset_um``, ``centred`` 1/0, ``holding_v``,
+    ``relax_bursts``).
     """
 
     first_index: int

@@ -94,7 +94,8 @@ class LinkEvent(_Event):
 
 class CentringEvent(_Event):
     """The centring move before the drive ended: ``values`` duration_s, offset_um (at its
-    end), start_offset_um, centred (1: within the band, 0: the timeout ended it)."""
+    end), start_offset_um, centred (1: in the band with the holding force relaxed, 0: the
+    timeout ended it), holding_v (V, at its end), relax_bursts."""
 
     type: Literal["centring"] = "centring"
     values: Values = Field(default_factory=dict)
