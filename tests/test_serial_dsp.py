@@ -271,10 +271,8 @@ def check_centred_drive(blocks: list[SampleBlock], t_motion: float) -> dict[str,
     return r
 
 
-def test_plate_left_off_centre_is_centred_before_the_drive(
-    emulators: Callable[..., Emulator],
-) -> None:
-    emu = emulators()
+def test_plate_left_off_centre_is_centred_before_the_drive(shared_emu: Emulator) -> None:
+    emu = shared_emu
     rig = SerialDspRig(emu.path)
     rig.connect()
     try:
@@ -303,10 +301,8 @@ def stop_during_centring(rig: SerialDspRig) -> SampleBlock:
     return block
 
 
-def test_stop_during_the_centring_move_switches_the_coil_off(
-    emulators: Callable[..., Emulator],
-) -> None:
-    emu = emulators()
+def test_stop_during_the_centring_move_switches_the_coil_off(shared_emu: Emulator) -> None:
+    emu = shared_emu
     rig = SerialDspRig(emu.path)
     rig.connect()
     try:
