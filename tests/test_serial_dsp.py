@@ -8,6 +8,7 @@ Decoder property tests live in tests/test_dsp_protocol.py.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import os
 import re
@@ -22,7 +23,10 @@ import numpy as np
 import pytest
 from websockets.sync.client import ClientConnection, connect
 
-from server.devices.dsp.serial_rig import SerialDspRig
+from server.devices.dsp.emulator import CAPABILITIES
+from server.devices.dsp.emulator_io import check_configure
+from server.devices.dsp.protocol import Capability, ConfigFlags
+from server.devices.dsp.serial_rig import SerialDspRig, build_configure
 from server.devices.rig import SAMPLE_COLUMNS, DriveConfig, RigError, RigHealth, SampleBlock
 from server.devices.sim.centring import RELAXED_V
 from server.devices.sim.options import SimulationOptions
@@ -282,6 +286,35 @@ def test_plate_left_off_centre_is_centred_before_the_drive(shared_emu: Emulator)
     r = check_centred_drive(blocks, t_motion)
     assert re.search(r"^CENTRED .*result=centred", emu.text(), re.M)
     print(f"emulator centring: {r}")
+
+
+def test_a_dsp_without_the_centring_capability_drives_as_before(
+    emulators: Callable[..., Emulator],
+) -> None:
+    """Protocol v2 before the centring addition: no CENTRING capability, so the host sets no
+    CENTRE flag, the DSP sends no CENTRING message and the drive starts at START_MOTION, off
+    centre; a CONFIGURE with CENTRE is refused at the flags byte."""
+    emu = emulators("--without-centring")
+    rig = SerialDspRig(emu.path)
+    rig.connect()
+    try:
+        trip_off_centre(rig)
+        rig.configure(DAC_CONFIG)
+        rig.start()
+        rig.start_motion()
+        blocks = collect(rig, 0.5)
+        rig.stop()
+    finally:
+        rig.close()
+    assert not any(b.centring or b.centred for b in blocks)
+    last_cycle = column(blocks, "position_m")[-200:]
+    assert abs(np.mean(last_cycle)) > 50e-6  # still off centre after 0.5 s: no move ran
+    assert "CENTRING" not in emu.text()
+    assert "NACK CONFIGURE" not in emu.text()  # the host did not ask for it
+    old_caps = CAPABILITIES & ~Capability.CENTRING
+    asked = build_configure(DAC_CONFIG)
+    asked = dataclasses.replace(asked, flags=asked.flags | ConfigFlags.CENTRE)
+    assert check_configure(asked, old_caps, 10_000) == (1, "CENTRE needs the CENTRING capability")
 
 
 def stop_during_centring(rig: SerialDspRig) -> SampleBlock:

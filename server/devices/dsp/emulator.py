@@ -142,7 +142,7 @@ class DspEmulator:
         self.transport = transport
         self.faults = faults or Faults()
         self.bench = bench or Bench()
-        self.capabilities = CAPABILITIES | (
+        self.capabilities = (CAPABILITIES & ~self.faults.hidden_capabilities) | (
             Capability.CONTACT_POTENTIAL_SENSOR if self.bench.fluid else Capability.NONE
         )
         self.baud = baud

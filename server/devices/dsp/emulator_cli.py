@@ -14,7 +14,7 @@ import sys
 import serial
 
 from server.devices.dsp.emulator import FIRMWARE_ID, Bench, DspEmulator, Faults
-from server.devices.dsp.protocol import PROTOCOL_VERSION
+from server.devices.dsp.protocol import PROTOCOL_VERSION, Capability
 from server.devices.dsp.transports import (
     PtyTransport,
     SerialTransport,
@@ -101,6 +101,11 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
         help="HEARTBEAT frames do not feed the watchdog (their requests are still answered)",
     )
     f.add_argument(
+        "--without-centring",
+        action="store_true",
+        help="offer no CENTRING capability (a v2 DSP from before the centring move)",
+    )
+    f.add_argument(
         "--protocol-version",
         type=int,
         default=PROTOCOL_VERSION,
@@ -150,6 +155,7 @@ def run_from_args(args: argparse.Namespace) -> int:
         stall_for_s=args.stall_for_s,
         die_after_s=args.die_after_s,
         ignore_heartbeats=args.ignore_heartbeats,
+        hidden_capabilities=Capability.CENTRING if args.without_centring else Capability.NONE,
         protocol_version=args.protocol_version,
         garbage_at_connect_s=args.garbage_at_connect,
         thermal=ThermalFault(kind=args.thermal_fault, at_s=args.thermal_fault_at_s),

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from server.devices.dsp.protocol import PROTOCOL_VERSION
+from server.devices.dsp.protocol import PROTOCOL_VERSION, Capability
 from server.devices.sim.thermal import ThermalFault
 
 
@@ -21,6 +21,9 @@ class Faults:
     protocol_version: int = PROTOCOL_VERSION  # version in HELLO and in every header sent
     garbage_at_connect_s: float = 0.0  # random bytes instead of frames for this long
     thermal: ThermalFault | None = None  # heater/sensor fault, at_s from each START
+    #: capabilities not offered (and so refused in CONFIGURE): CENTRING = a v2 DSP from
+    #: before the centring addition
+    hidden_capabilities: Capability = Capability.NONE
 
 
 @dataclass(frozen=True)
