@@ -101,7 +101,7 @@ def test_driver_dac_reaches_target_and_equals_the_simulated_rig(shared_emu: Emul
         health = rig.health()
     finally:
         rig.close()
-    assert all(b.trip is None for b in blocks)
+    assert all(b.trip is None for b in blocks), [(b.trip, b.trip_values) for b in blocks if b.trip]
     t = column(blocks, "t_s")
     assert t.size >= 24_000
     np.testing.assert_allclose(np.diff(t), 1e-4, rtol=0, atol=1e-9)  # no gap, SI seconds
@@ -251,7 +251,7 @@ def centred_drive(rig: SerialDspRig, duration_s: float) -> tuple[list[SampleBloc
 def check_centred_drive(blocks: list[SampleBlock], t_motion: float) -> dict[str, float]:
     """The move came first, ended in the band with the holding force relaxed, and the drive
     started on centre; returns the move's result."""
-    assert all(b.trip is None for b in blocks)
+    assert all(b.trip is None for b in blocks), [(b.trip, b.trip_values) for b in blocks if b.trip]
     results = [b.centred for b in blocks if b.centred]
     assert len(results) == 1, results
     r = results[0]
@@ -399,7 +399,7 @@ def test_light_corruption_is_counted_and_the_run_continues(
     emu = emulators("--corrupt-fraction", "1e-5", "--seed", "1")
     blocks, health = run_dac(emu.path, 2.5)
     c = health.counters
-    assert all(b.trip is None for b in blocks)
+    assert all(b.trip is None for b in blocks), [(b.trip, b.trip_values) for b in blocks if b.trip]
     lost_pages = c["crc_errors"] + c["framing_errors"]
     print(f"1e-5 corruption: {c['crc_errors']} CRC errors, {c['samples_lost']} samples lost")
     assert lost_pages > 0 and c["samples_lost"] > 0 and c["resyncs"] > 0
