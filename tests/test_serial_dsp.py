@@ -8,6 +8,7 @@ Decoder property tests live in tests/test_dsp_protocol.py.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import os
 import re
@@ -22,8 +23,12 @@ import numpy as np
 import pytest
 from websockets.sync.client import ClientConnection, connect
 
-from server.devices.dsp.serial_rig import SerialDspRig
+from server.devices.dsp.emulator import CAPABILITIES
+from server.devices.dsp.emulator_io import check_configure
+from server.devices.dsp.protocol import Capability, ConfigFlags
+from server.devices.dsp.serial_rig import SerialDspRig, build_configure
 from server.devices.rig import SAMPLE_COLUMNS, DriveConfig, RigError, RigHealth, SampleBlock
+from server.devices.sim.centring import RELAXED_V
 from server.devices.sim.options import SimulationOptions
 from server.devices.sim.simulated_rig import SimulatedRig
 from server.devices.sim.thermal import StabilityDetector
@@ -96,7 +101,7 @@ def test_driver_dac_reaches_target_and_equals_the_simulated_rig(shared_emu: Emul
         health = rig.health()
     finally:
         rig.close()
-    assert all(b.trip is None for b in blocks)
+    assert all(b.trip is None for b in blocks), [(b.trip, b.trip_values) for b in blocks if b.trip]
     t = column(blocks, "t_s")
     assert t.size >= 24_000
     np.testing.assert_allclose(np.diff(t), 1e-4, rtol=0, atol=1e-9)  # no gap, SI seconds
@@ -206,6 +211,177 @@ def test_dsp_travel_trip_arrives_as_block_trip(shared_emu: Emulator) -> None:
     assert re.search(r"^TRIP travel .*driving=False heater=off$", shared_emu.text(), re.M)
 
 
+UNSTABLE = DriveConfig(
+    controller="pr",
+    gains={"kp": 2e5, "ki": 1e6},
+    frequency_hz=50.0,
+    amplitude_m=200e-6,
+    normal_force_n=6.0,
+    ramp_s=0.0,
+    travel_limit_m=800e-6,
+)
+
+
+def trip_off_centre(rig: SerialDspRig) -> None:
+    """An unstable PR run trips ``travel``; the coil off, friction holds the plate far off
+    centre. STOP clears the DSP's latch."""
+    rig.configure(UNSTABLE)
+    rig.start()
+    rig.start_motion()
+    blocks = collect(rig, 5.0)
+    assert blocks and blocks[-1].trip == "travel"
+    rig.stop()
+    wait_for(lambda: rig.health().counters["dsp_state"] == 0, timeout=2.0)
+
+
+def centred_drive(rig: SerialDspRig, duration_s: float) -> tuple[list[SampleBlock], float]:
+    """DAC_CONFIG after a travel trip: its blocks (centring move and drive) and the drive's
+    start (rig s, from the DSP)."""
+    trip_off_centre(rig)
+    rig.configure(DAC_CONFIG)
+    rig.start()
+    rig.start_motion()
+    blocks = collect(rig, duration_s)
+    t_motion = rig.motion_t_s
+    rig.stop()
+    assert t_motion is not None
+    return blocks, t_motion
+
+
+def check_centred_drive(blocks: list[SampleBlock], t_motion: float) -> dict[str, float]:
+    """The move came first, ended in the band with the holding force relaxed, and the drive
+    started on centre; returns the move's result."""
+    assert all(b.trip is None for b in blocks), [(b.trip, b.trip_values) for b in blocks if b.trip]
+    results = [b.centred for b in blocks if b.centred]
+    assert len(results) == 1, results
+    r = results[0]
+    assert abs(r["start_offset_um"]) > 100  # the trip left it far off centre
+    assert r["centred"] == 1.0 and abs(r["offset_um"]) <= 5.0
+    assert abs(r["holding_v"]) <= RELAXED_V and r["relax_bursts"] >= 1
+    before = [b for b in blocks if b.centring]  # the move, and any rest samples before it
+    t_before = column(before, "t_s")
+    assert t_before[-1] < t_motion <= t_before[-1] + 1.5e-4  # the drive follows it at once
+    in_move = t_before >= t_motion - r["duration_s"] - 1e-9
+    assert np.count_nonzero(in_move) == round(r["duration_s"] * 1e4)  # every tick, flagged
+    assert np.max(np.abs(column(before, "voltage_v")[in_move])) > 1.0  # the coil moved it
+    assert abs(column(before, "position_m")[in_move][0]) > 100e-6
+    drive = [b for b in blocks if not b.centring and b.columns["t_s"][0] >= t_motion]
+    x = column(drive, "position_m")
+    assert x.size > 10_000
+    first_cycle_mean = float(np.mean(x[:200]))  # one 50 Hz period
+    assert abs(first_cycle_mean) <= 10e-6, first_cycle_mean
+    late = column(drive, "amplitude_m")[-5000:]
+    assert np.all(np.abs(late / 200e-6 - 1.0) < 0.01)
+    return r
+
+
+def test_plate_left_off_centre_is_centred_before_the_drive(shared_emu: Emulator) -> None:
+    emu = shared_emu
+    rig = SerialDspRig(emu.path)
+    rig.connect()
+    try:
+        blocks, t_motion = centred_drive(rig, 2.4)
+    finally:
+        rig.close()
+    r = check_centred_drive(blocks, t_motion)
+    assert re.search(r"^CENTRED .*result=centred", emu.text(), re.M)
+    print(f"emulator centring: {r}")
+
+
+def test_a_dsp_without_the_centring_capability_drives_as_before(
+    emulators: Callable[..., Emulator],
+) -> None:
+    """Protocol v2 before the centring addition: no CENTRING capability, so the host sets no
+    CENTRE flag, the DSP sends no CENTRING message and the drive starts at START_MOTION, off
+    centre; a CONFIGURE with CENTRE is refused at the flags byte."""
+    emu = emulators("--without-centring")
+    rig = SerialDspRig(emu.path)
+    rig.connect()
+    try:
+        trip_off_centre(rig)
+        rig.configure(DAC_CONFIG)
+        rig.start()
+        rig.start_motion()
+        blocks = collect(rig, 0.5)
+        rig.stop()
+    finally:
+        rig.close()
+    assert not any(b.centring or b.centred for b in blocks)
+    last_cycle = column(blocks, "position_m")[-200:]
+    assert abs(np.mean(last_cycle)) > 50e-6  # still off centre after 0.5 s: no move ran
+    assert "CENTRING" not in emu.text()
+    assert "NACK CONFIGURE" not in emu.text()  # the host did not ask for it
+    old_caps = CAPABILITIES & ~Capability.CENTRING
+    asked = build_configure(DAC_CONFIG)
+    asked = dataclasses.replace(asked, flags=asked.flags | ConfigFlags.CENTRE)
+    assert check_configure(asked, old_caps, 10_000) == (1, "CENTRE needs the CENTRING capability")
+
+
+def stop_during_centring(rig: SerialDspRig) -> SampleBlock:
+    """A travel trip, then a DAC run stopped while its centring move runs; the last block."""
+    trip_off_centre(rig)
+    rig.configure(DAC_CONFIG)
+    rig.start()
+    rig.start_motion()
+    deadline = time.monotonic() + 5.0
+    block: SampleBlock | None = None
+    while time.monotonic() < deadline and (block is None or not block.centring):
+        block = rig.poll(0.05)
+    assert block is not None and block.centring and not block.centred
+    rig.stop()
+    assert not rig.health().driving
+    wait_for(lambda: rig.health().counters["dsp_state"] == 0, timeout=2.0)
+    return block
+
+
+def test_stop_during_the_centring_move_switches_the_coil_off(shared_emu: Emulator) -> None:
+    emu = shared_emu
+    rig = SerialDspRig(emu.path)
+    rig.connect()
+    try:
+        stop_during_centring(rig)
+    finally:
+        rig.close()
+    text = emu.text()
+    after = text[text.rindex("\nCENTRING ") :]
+    assert re.search(r"^STOP .*from=running driving=False$", after, re.M)
+    assert "START_MOTION" not in after and "CENTRED" not in after  # the drive never started
+
+
+#: a DSP whose watchdog only commands feed, and times out 200 ms after the last: the move
+#: after START_MOTION (0.34 s from a travel trip's rest) outlasts it
+DEAF_DSP_ARGS = ("--ignore-heartbeats", "--heartbeat-timeout-ms", "200")
+
+
+def heartbeat_lost_during_centring(rig: SerialDspRig, text: Callable[[], str]) -> None:
+    """A travel trip, then a DAC run whose centring move the heartbeat watchdog ends: the run
+    trips ``heartbeat_lost``, the coil is off and no drive followed (``text``: the DSP's log)."""
+    trip_off_centre(rig)
+    rig.configure(DAC_CONFIG)
+    rig.start()
+    rig.start_motion()
+    blocks = collect(rig, 3.0)
+    assert blocks[-1].trip == "heartbeat_lost"
+    assert not any(b.centred for b in blocks)  # the move never ended
+    assert not rig.health().driving
+    log = text()
+    after = log[log.rindex("\nCENTRING ") :]
+    assert re.search(r"^HEARTBEAT_LOST .*driving=False", after, re.M)
+    assert "START_MOTION" not in after and "CENTRED" not in after
+
+
+def test_heartbeat_loss_during_the_centring_move_trips_with_the_coil_off(
+    emulators: Callable[..., Emulator],
+) -> None:
+    emu = emulators(*DEAF_DSP_ARGS)
+    rig = SerialDspRig(emu.path)
+    rig.connect()
+    try:
+        heartbeat_lost_during_centring(rig, emu.text)
+    finally:
+        rig.close()
+
+
 def test_heartbeat_lost_on_the_dsp_trips_the_run(emulators: Callable[..., Emulator]) -> None:
     emu = emulators("--ignore-heartbeats")
     blocks, _ = run_dac(emu.path, 3.0)
@@ -223,7 +399,7 @@ def test_light_corruption_is_counted_and_the_run_continues(
     emu = emulators("--corrupt-fraction", "1e-5", "--seed", "1")
     blocks, health = run_dac(emu.path, 2.5)
     c = health.counters
-    assert all(b.trip is None for b in blocks)
+    assert all(b.trip is None for b in blocks), [(b.trip, b.trip_values) for b in blocks if b.trip]
     lost_pages = c["crc_errors"] + c["framing_errors"]
     print(f"1e-5 corruption: {c['crc_errors']} CRC errors, {c['samples_lost']} samples lost")
     assert lost_pages > 0 and c["samples_lost"] > 0 and c["resyncs"] > 0
@@ -416,12 +592,16 @@ def test_end_to_end_run_logged_then_dsp_killed_trips_link_lost(
         assert health["counters"]["crc_errors"] == 0 and health["counters"]["frames_ok"] > 500
         assert not health["driving"]
         times = csv_times(run_log(srv, run_id)[1])
-        assert times.size == pytest.approx(30_000, abs=2)
+        # the drive's 3 s from t = 0; before it, the samples of START_MOTION's way to the DSP
+        # (and of a centring move, none here: the plate rests on centre), as on the sim rig
+        assert np.count_nonzero(times >= 0.0) == pytest.approx(30_000, abs=2)
+        assert np.all(np.diff(times) > 0) and times[0] > -0.5
 
         # (d) the DSP dies mid-run: link_lost within 200 ms, data up to the loss kept
         with ws_connect(srv) as ws:
             run_id = start_run(srv, {**DAC_SPEC, "duration_s": 30.0})
-            start_at, _ = emu.wait_line(lambda s: s.startswith("START "), nth=2)
+            # the run's clock starts with the drive (the DSP's START_MOTION line)
+            start_at, _ = emu.wait_line(lambda s: s.startswith("START_MOTION "), nth=2)
             until(ws, lambda m: m["type"] == "cycles" and m["metrics"][-1]["t_s"] >= 1.0)
             t_kill = time.monotonic()
             emu.kill()
