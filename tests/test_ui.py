@@ -269,7 +269,7 @@ def test_operator_runs_a_dac_test_sees_the_target_and_stops_with_escape(
     assert end["state"]["state"] == "stopped" and end["state"]["reason"] == "operator_stop"
     assert d.posts("/api/rig/start") == 1
     assert d.posts("/api/rig/stop") == 1
-    assert "stopped" in d.text("#run-outcome")
+    assert "stopped" in d.text("#run-outcome").lower()
     assert d.page.is_enabled("#start-button") and not d.page.is_enabled("#stop-button")
     assert d.outside() == []
 

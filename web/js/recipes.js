@@ -95,14 +95,17 @@ export class RecipePicker {
       const bands = Object.entries(c.tolerances || {})
         .map(([k, t]) => `${words(k)} ${t.plus_minus !== undefined ? `± ${withUnit(t.plus_minus, unitOf(k))}` : valuesText(t)}`)
         .join("; ");
-      const extras = valuesText(
-        Object.fromEntries(
-          ["fluid_temperature_c", "fluid_volume_ml"].filter((k) => c[k] !== null && c[k] !== undefined).map((k) => [k, c[k]]),
-        ),
-      );
+      // the method's spec sets the bath (the rig heats it); the fluid volume is the operator's
+      const bath = choice.spec.fluid_temperature_c ?? null;
+      const fill = c.fluid_volume_ml ?? null;
+      const extras = [
+        bath !== null ? `the rig heats the bath to ${withUnit(bath, "°C")}` : null,
+        c.fluid_temperature_c != null && bath === null ? `bath ${withUnit(c.fluid_temperature_c, "°C")} (not set by the rig)` : null,
+        fill !== null ? `fill ${withUnit(fill, "mL")} of the sample (checklist)` : null,
+      ].filter(Boolean).join("; ");
       this.info.append(
         el("div", {}, el("b", { text: r.standard }), ` (edition: ${r.edition || "unspecified"})`),
-        extras ? el("div", { class: "muted", text: `not set by the rig: ${extras}` }) : null,
+        extras ? el("div", { class: "muted", text: extras }) : null,
         bands ? el("div", { class: "muted", text: `tolerances: ${bands}` }) : null,
         r.unconfirmed && r.unconfirmed.length
           ? el("div", { class: "unconfirmed", text: `Not yet confirmed against the standard's text: ${plainPaths(r.unconfirmed)}.` })

@@ -253,7 +253,10 @@ export class StatusPanel {
     const st = this.state;
     if (st && !ACTIVE.has(s) && s !== "idle" && this.run) {
       const by = st.by ? ` by ${st.by}` : "";
-      out.textContent = `${s}: ${reasonText(st.reason, st.values)}${by} at ${when(st.at)}`;
+      // the reason's sentence usually names the ending ("Completed: …"); else say it first
+      const why = reasonText(st.reason, st.values);
+      const lead = why.toLowerCase().startsWith(s) ? "" : `${s[0].toUpperCase()}${s.slice(1)}: `;
+      out.textContent = `${lead}${why}${by} at ${when(st.at)}`;
       out.dataset.state = s;
     } else if (ACTIVE.has(s)) {
       out.textContent = `${s}${st && st.by ? `, started by ${st.by}` : ""}`;
