@@ -39,6 +39,9 @@ class Settings(BaseSettings):
         500, ge=20, le=10_000, description="DSP ramps the coil down after this host silence, ms"
     )
     database_url: str | None = Field(None, description="SQLAlchemy URL; default SQLite in data_dir")
+    shared_data_dir: Path | None = Field(
+        None, description="lab share (NAS mount): runs' files copied to <dir>/<rig_id>, read by all"
+    )
     sim_auto_confirm: bool = True
     calibration_policy: Literal["warn", "refuse"] = Field(
         "warn", description="standard run with overdue/failed verification or calibration"

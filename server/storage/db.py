@@ -34,6 +34,7 @@ from server.model.cycles import CYCLE_FIELDS, CycleMetrics
 from server.model.events import Event, event_json, parse_event
 from server.storage import cyclefile, schema
 from server.storage.migrations import migrate
+from server.storage.replica import RunFiles
 from server.storage.schema import RunColumns
 
 
@@ -117,6 +118,8 @@ class RunDatabase:
         #: where the runs' files are (relative paths in the rows); a SQLite file's directory
         #: unless given (the default layout: ``data_dir/runs.db``)
         self.data_dir = data_dir if data_dir is not None else _sqlite_dir(url)
+        #: finds a file that is not here in the lab's shared copy (set by the recorder)
+        self.files: RunFiles | None = None
         self.engine = make_engine(url)
         self.applied_migrations = migrate(self.engine)
 
@@ -183,16 +186,18 @@ class RunDatabase:
 
     # -- cycles: the run's cycles file (v5), else rows of the old ``cycles`` table ----------
     def cycles_file(self, run_id: str) -> Path | None:
-        """The run's cycles file when it has one on this machine (None: its cycles are rows
-        of the ``cycles`` table, from before v5, or the file is on another rig's disk)."""
+        """The run's cycles file when it has one on this machine or in the lab's shared copy
+        (None: its cycles are rows of the ``cycles`` table, from before v5, or the file is
+        on another rig's disk only)."""
         if self.data_dir is None:
             return None
         r = schema.runs
         with self.engine.connect() as conn:
-            rel = conn.execute(select(r.c.cycles_path).where(r.c.id == run_id)).scalar()
-        if not rel:
+            got = conn.execute(select(r.c.cycles_path, r.c.rig_id).where(r.c.id == run_id)).first()
+        if got is None or not got[0]:
             return None
-        path = self.data_dir / rel
+        rel, rig_id = got
+        path = self.files.path(rig_id, rel) if self.files else self.data_dir / rel
         return path if path.exists() else None
 
     def cycle_arrays(

@@ -69,6 +69,7 @@ from server.storage.db import RunColumns, RunDatabase, default_url, dumps
 from server.storage.queue_store import SqlQueueStore
 from server.storage.rawfile import RawColumn, RawWriter, _fsync_dir
 from server.storage.recovery import recover_interrupted
+from server.storage.replica import attach_shared
 from server.storage.retention import RetentionPolicy, RetentionTask
 from server.storage.runfile import OpenRun, RunSnap, motion_time, stored_columns
 from server.storage.slow import fill_summary
@@ -128,6 +129,7 @@ class StorageRecorder:
         max_backlog_rows: int = MAX_BACKLOG_ROWS,
         conformance: Conformance | None = None,
         retention: RetentionPolicy | None = None,
+        shared_dir: Path | None = None,
     ) -> None:
         self.data_dir = Path(data_dir)
         self.runs_dir = self.data_dir / RAW_DIR
@@ -144,6 +146,7 @@ class StorageRecorder:
         #: the last storage error (None while healthy)
         self.error: str | None = None
         self.recovered = recover_interrupted(self.db, self.data_dir)
+        self.files, self.replica = attach_shared(self.db, self.data_dir, shared_dir, rig_id)
         self._q: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()  # (kind, args...)
         self._lock = threading.Lock()
         self._backlog_rows = 0
@@ -162,7 +165,7 @@ class StorageRecorder:
         self.retention: RetentionTask | None = None
         if retention is not None:
             self.retention = RetentionTask(
-                self.db, self.data_dir, retention, self.is_recording, self.retain_swap
+                self.db, self.data_dir, retention, self.is_recording, self.retain_swap, rig_id
             )
             self.retention.start()
 
@@ -288,6 +291,7 @@ class StorageRecorder:
             log.error("run log writer did not finish within %.0f s", timeout_s)
         else:
             self.db.dispose()
+        self.replica.close(timeout_s)
 
     # -- writer thread -------------------------------------------------------------------
     def _loop(self) -> None:
@@ -465,6 +469,7 @@ class StorageRecorder:
         (progress, events) never runs ahead of the files on disk."""
         for o in self._open.values():
             self._raw_error(o, o.sync())
+            self.replica.note_run(o)  # the lab's shared copy (issue 16)
         if not (self._events or self._errors or self._open):
             return
         with self.db.engine.begin() as conn:
@@ -510,6 +515,7 @@ class StorageRecorder:
                 store_raw_digest(o.path)
             except OSError as exc:
                 log.warning("run log: SHA-256 of %s not stored: %s", o.path.name, exc)
+            self.replica.note_run(o, ended=True)
             fill_summary(snap.summary, o.slow_path if o.slow else None, o.t_motion)
             values["summary_json"] = snap.summary.model_dump_json()
             values.update(self._progress(o))
@@ -569,11 +575,7 @@ class StorageRecorder:
             row = self.db.get_run(run_id)
             if row is None:
                 raise UnknownRun(run_id)
-            files = [
-                self.data_dir / rel
-                for rel in (row.raw_path, row.slow_path, row.cycles_path)
-                if rel is not None
-            ]
+            files = self.files.local(row)
             size = sum(p.stat().st_size for p in files if p.exists())
             ev = ControlAction(
                 action="delete_run",
@@ -587,6 +589,7 @@ class StorageRecorder:
                 self.db.insert_events(conn, [(None, ev)])
             for p in files:
                 p.unlink(missing_ok=True)
+            self.replica.remove_run(row, self.rig_id)
             log.info("run %s deleted by %s (%d bytes freed)", run_id, by, size)
             fut.set_result((Deleted(deleted=run_id, freed_bytes=size), ev))
         except BaseException as exc:
@@ -606,6 +609,7 @@ class StorageRecorder:
         elif factor is None:
             path.unlink(missing_ok=True)
         after = path.stat().st_size if path.exists() else 0
+        self.replica.replace(path)  # the shared copy follows: decimated or dropped too
         action: Literal["decimate", "drop"] = "drop" if factor is None else "decimate"
         what = "dropped" if factor is None else f"decimated 1 in {factor}"
         ev = RetentionEvent(
@@ -678,6 +682,7 @@ def make_recorder(settings: Settings, *, conformance: Conformance | None = None)
         min_free_mb=settings.min_free_mb,
         conformance=conformance,
         retention=retention_policy(settings),
+        shared_dir=settings.shared_data_dir,
     )
 
 

@@ -11,7 +11,9 @@ a new raw file beside it (format v2, header ``decimated_by`` and the lower
 swaps it in with an atomic ``rename`` and records it in the same step (``runs.raw_retained``,
 the sizes, a ``retention`` event); ``drop`` removes the file there. A run being recorded is
 never touched, nor one deleted meanwhile (the writer checks again before the swap). It is
-logged.
+logged. With a shared run database each rig retains only its own runs (``rig_id``): the
+files are on that rig; its lab shared copy (:mod:`server.storage.replica`) follows the swap,
+replaced by the decimated file, or removed when the samples are dropped.
 """
 
 from __future__ import annotations
@@ -51,8 +53,9 @@ class RetentionPolicy:
     interval_s: float = 3600.0
 
 
-def due_runs(db: RunDatabase, policy: RetentionPolicy, now: float) -> list[Any]:
-    """Finished runs that ended before ``now - days`` with a raw file not yet retained."""
+def due_runs(db: RunDatabase, policy: RetentionPolicy, now: float, rig_id: str = "") -> list[Any]:
+    """Finished runs that ended before ``now - days`` with a raw file not yet retained (of
+    ``rig_id`` only, when given)."""
     r = schema.runs
     q = (
         select(r.c.id, r.c.raw_path, r.c.raw_bytes, r.c.ended_at)
@@ -64,6 +67,8 @@ def due_runs(db: RunDatabase, policy: RetentionPolicy, now: float) -> list[Any]:
         )
         .order_by(r.c.ended_at)
     )
+    if rig_id:
+        q = q.where(r.c.rig_id == rig_id)
     with db.engine.connect() as conn:
         return list(conn.execute(q).all())
 
@@ -110,9 +115,10 @@ class RetentionTask:
         policy: RetentionPolicy,
         is_recording: Callable[[str], bool],
         swap: Callable[[str, Path | None, str, int | None], None],
+        rig_id: str = "",
         clock: Callable[[], float] = time.time,
     ) -> None:
-        self.db, self.data_dir, self.policy = db, data_dir, policy
+        self.db, self.data_dir, self.policy, self.rig_id = db, data_dir, policy, rig_id
         self.is_recording, self.swap, self.clock = is_recording, swap, clock
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="hfrr-retention", daemon=True)
@@ -136,7 +142,7 @@ class RetentionTask:
     def run_once(self) -> list[str]:
         """Apply the policy to every due run now; returns the run ids retained."""
         done = []
-        for row in due_runs(self.db, self.policy, self.clock()):
+        for row in due_runs(self.db, self.policy, self.clock(), self.rig_id):
             if self._stop.is_set():
                 break
             if self.is_recording(row.id):

@@ -49,7 +49,7 @@ def samples_parquet(
 
     body = iter_samples_parquet(
         row,
-        rec.data_dir,
+        rec.files.base(row),
         decimate=win.decimate,
         start_s=win.start_s,
         end_s=win.end_s,

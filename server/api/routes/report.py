@@ -106,7 +106,7 @@ def build_report(rec: StorageRecorder, row: Any, lab_name: str) -> ReportData:
         result = result_from_record(
             record, standard_result=standard, reason=reason, measured_by=record.entered_by
         )
-    raw = rec.data_dir / row.raw_path if row.raw_path else None
+    raw = rec.files.base(row) / row.raw_path if row.raw_path else None
     values = json.loads(row.values_json or "{}")
     return ReportData(
         lab_name=lab_name,

@@ -214,7 +214,7 @@ def samples_csv(run_id: str, rec: RunLogDep, _: Viewer, win: SampleWindowDep) ->
     row = _row(rec, run_id)
     body = iter_samples_csv(
         row,
-        rec.data_dir,
+        rec.files.base(row),
         decimate=win.decimate,
         start_s=win.start_s,
         end_s=win.end_s,
@@ -231,7 +231,7 @@ def samples_csv(run_id: str, rec: RunLogDep, _: Viewer, win: SampleWindowDep) ->
 )
 def slow_csv(run_id: str, rec: RunLogDep, _: Viewer) -> StreamingResponse:
     row = _row(rec, run_id)
-    body = iter_slow_csv(row, rec.data_dir, live=rec.is_recording(run_id))
+    body = iter_slow_csv(row, rec.files.base(row), live=rec.is_recording(run_id))
     return _csv_response(body, f"{run_id}-slow.csv")
 
 
@@ -244,7 +244,8 @@ def slow_json(
         int | None, Query(ge=2, le=1_000_000, description="keep every k-th row")
     ] = None,
 ) -> CycleColumns:
-    return slow_columns_json(_row(rec, run_id), rec.data_dir, max_points)
+    row = _row(rec, run_id)
+    return slow_columns_json(row, rec.files.base(row), max_points)
 
 
 @router.delete("/{run_id}", summary="Delete a run and its data (operator; 409 while running)")

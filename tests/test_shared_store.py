@@ -1,0 +1,150 @@
+"""The lab's shared copy of run files (server/storage/replica.py): prefix, torn tail, resume."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+
+from server.storage.rawfile import RawReader, RawWriter, sample_column
+from server.storage.replica import Replicator, RunFiles, attach_shared, replica_root
+
+COLS = [sample_column("t_s"), sample_column("voltage_v")]
+
+
+def chunk(first: int, n: int) -> dict[str, np.ndarray]:
+    k = np.arange(first, first + n)
+    return {"t_s": k * 1e-4, "voltage_v": np.sin(k * 1e-2).astype(np.float32)}
+
+
+def rows(path: Path) -> tuple[int, str | None]:
+    with RawReader(path) as r:
+        n = sum(info.n_rows for info, _ in r.iter_chunks())
+        return n, r.torn_reason
+
+
+def dirs(tmp_path: Path) -> tuple[Path, Path, Path]:
+    local, shared = tmp_path / "rig", tmp_path / "share"
+    (local / "runs").mkdir(parents=True)
+    return local, shared, local / "runs" / "rig-b-1.hfrr"
+
+
+def test_copy_is_always_a_prefix_of_the_local_file(tmp_path: Path) -> None:
+    local, shared, path = dirs(tmp_path)
+    rep = Replicator(local, shared, "rig-b")
+    w = RawWriter(path, COLS, {"run_id": "rig-b-1"})
+    copy = replica_root(shared, "rig-b") / "runs" / path.name
+    try:
+        for k in range(8):
+            w.append(k * 1000, chunk(k * 1000, 1000))
+            w.sync()
+            synced = w.size
+            w.append(k * 1000 + 500_000, chunk(k * 1000, 10))  # written after the sync
+            rep.note(path, synced)
+            assert rep.wait(10)
+            data, got = path.read_bytes(), copy.read_bytes()
+            assert len(got) == synced < len(data)  # never past what was synced
+            assert data[: len(got)] == got
+        w.close()
+        rep.note(path, w.size)
+        assert rep.wait(10)
+        assert copy.read_bytes() == path.read_bytes()
+        assert rows(copy) == rows(path) == (8 * 1010, None)
+        assert rep.lags_s and all(lag >= 0 for lag in rep.lags_s)
+    finally:
+        rep.close()
+
+
+def test_copy_cut_mid_chunk_reads_to_its_last_chunk_and_resumes(tmp_path: Path) -> None:
+    local, shared, path = dirs(tmp_path)
+    w = RawWriter(path, COLS, {"run_id": "rig-b-1"})
+    for k in range(5):
+        w.append(k * 1000, chunk(k * 1000, 1000))
+    w.close()
+    copy = replica_root(shared, "rig-b") / "runs" / path.name
+    copy.parent.mkdir(parents=True)
+    copy.write_bytes(path.read_bytes()[:-100])  # the rig died while copying the last chunk
+    n, torn = rows(copy)
+    assert n == 4000 and torn is not None
+    inode = copy.stat().st_ino
+    # the restarted rig notes its files: the copy goes on from where it stopped
+    _files, rep = attach_shared(SimpleNamespace(), local, shared, "rig-b")
+    try:
+        assert rep.wait(10)
+    finally:
+        rep.close()
+    assert copy.read_bytes() == path.read_bytes()
+    assert copy.stat().st_ino == inode  # appended to, not copied again
+    assert rows(copy) == (5000, None)
+
+
+def test_a_copy_that_is_not_a_prefix_is_made_again_whole(tmp_path: Path) -> None:
+    local, shared, path = dirs(tmp_path)
+    w = RawWriter(path, COLS, {"run_id": "rig-b-1"})
+    w.append(0, chunk(0, 1000))
+    w.close()
+    copy = replica_root(shared, "rig-b") / "runs" / path.name
+    copy.parent.mkdir(parents=True)
+    copy.write_bytes(b"x" * 50)  # another file of that name (not this run's bytes)
+    rep = Replicator(local, shared, "rig-b")
+    try:
+        rep.catch_up([path])
+        assert rep.wait(10)
+        assert copy.read_bytes() == path.read_bytes()
+        # a longer copy (the local file was replaced by a shorter one) is replaced too
+        copy.write_bytes(path.read_bytes() + b"tail")
+        rep.catch_up([path])
+        assert rep.wait(10)
+        assert copy.read_bytes() == path.read_bytes()
+    finally:
+        rep.close()
+
+
+def test_replace_remove_and_a_failing_share(tmp_path: Path) -> None:
+    local, shared, path = dirs(tmp_path)
+    side = path.with_name(path.name + ".sha256")
+    side.write_text("0" * 64 + "  rig-b-1.hfrr\n")
+    shared.write_text("not a directory yet")  # the share is not mounted: copies fail
+    rep = Replicator(local, shared, "rig-b", retry_s=0.05)
+    try:
+        rep.replace(side)
+        assert not rep.wait(0.3)
+        assert rep.error is not None and side.name in rep.error
+        shared.unlink()  # mounted again: the pending copy goes through
+        assert rep.wait(10)
+        copy = replica_root(shared, "rig-b") / "runs" / side.name
+        assert copy.read_text() == side.read_text() and rep.error is None
+        rep.remove(side)
+        assert rep.wait(10)
+        assert not copy.exists()
+        other = replica_root(shared, "rig-c") / "runs" / "rig-c-7.hfrr"
+        other.parent.mkdir(parents=True)
+        other.write_bytes(b"abc")
+        rep.remove_run(
+            SimpleNamespace(
+                rig_id="rig-c", raw_path="runs/rig-c-7.hfrr", slow_path=None, cycles_path=None
+            ),
+            "rig-b",
+        )
+        assert rep.wait(10)
+        assert not other.exists()
+    finally:
+        rep.close()
+
+
+def test_run_files_fall_back_to_the_shared_copy(tmp_path: Path) -> None:
+    local, shared, path = dirs(tmp_path)
+    files = RunFiles(local, shared)
+    row = SimpleNamespace(rig_id="rig-b", raw_path="runs/rig-b-1.hfrr", slow_path=None)
+    row.cycles_path = "runs/rig-b-1.cycles.hfrr"
+    assert files.base(row) == local  # nowhere yet: the local path (404-free empty export)
+    copy = replica_root(shared, "rig-b") / "runs" / "rig-b-1.cycles.hfrr"
+    copy.parent.mkdir(parents=True)
+    copy.write_bytes(b"c")
+    assert files.base(row) == replica_root(shared, "rig-b")
+    assert files.path("rig-b", row.cycles_path) == copy
+    assert files.path("rig-b", row.raw_path) == local / row.raw_path  # no copy of it
+    path.write_bytes(b"r")  # the rig's own file wins
+    assert files.base(row) == local
+    assert RunFiles(local, None).base(row) == local
