@@ -141,6 +141,7 @@ def create_app(
         )
         app.state.lab = lab
         if lab is not None:
+            queue.gate = lab  # the calibration policy on queue starts too
             lab.start()
         beat = asyncio.create_task(_heartbeats(service, hub, publish))
         runner = asyncio.create_task(queue.run_forever())

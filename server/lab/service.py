@@ -12,6 +12,8 @@ from sqlalchemy import Engine
 from server.lab import verification
 from server.lab.gate import check_start
 from server.lab.status import LabPublisher, RigStatus
+from server.model.events import CalibrationWarningEvent
+from server.model.messages import CalibrationWarning
 from server.runs.manager import RigService
 from server.spec import TestSpec
 
@@ -34,11 +36,25 @@ class LabService:
         self.publisher.stop()
 
     def check_start(self, spec: TestSpec) -> list[str]:
-        """Warnings of a start under the policy (raises gate.StartRefused); they are also
-        published with the rig's status until the next start."""
+        """The calibration gate of every standard start (REST and queue): the warnings of
+        this start under the policy, or :class:`server.lab.gate.StartRefused`. They are
+        also published with the rig's status until the next start."""
         warnings = check_start(self.engine, self.service.rig_id, spec, self.policy)
         self.publisher.start_warnings = warnings
         return warnings
+
+    def started(self, run_id: str | None, warnings: list[str], by: str) -> None:
+        """A start that :meth:`check_start` let through with ``warnings`` has started run
+        ``run_id``: they go to the run's events and, typed, to every websocket viewer."""
+        if not warnings:
+            return
+        ev = CalibrationWarningEvent(run_id=run_id, warnings=warnings, policy=self.policy, by=by)
+        self.service.events.append(ev)
+        self.service.recorder.event(None, ev)
+        self.service.publish(
+            CalibrationWarning(run_id=run_id, warnings=warnings, policy=self.policy)
+        )
+        log.warning("run %s started with calibration warnings: %s", run_id, "; ".join(warnings))
 
     def _on_transition(self, status: RigStatus) -> None:
         run = self.service.run

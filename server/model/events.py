@@ -111,6 +111,15 @@ class RetentionEvent(_Event):
     bytes_after: int
 
 
+class CalibrationWarningEvent(_Event):
+    """A standard run started although the rig's verification or calibration is overdue or
+    failed (``HFRR_CALIBRATION_POLICY=warn``); ``warnings`` say which, in words."""
+
+    type: Literal["calibration_warning"] = "calibration_warning"
+    warnings: list[str]
+    policy: str = "warn"
+
+
 Event = Annotated[
     StateChange
     | ControlAction
@@ -118,7 +127,8 @@ Event = Annotated[
     | StorageErrorEvent
     | LinkEvent
     | CentringEvent
-    | RetentionEvent,
+    | RetentionEvent
+    | CalibrationWarningEvent,
     Field(discriminator="type"),
 ]
 EVENT = TypeAdapter(Event)

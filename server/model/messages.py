@@ -123,6 +123,16 @@ class TripMsg(_Msg):
     values: Values = Field(default_factory=dict)
 
 
+class CalibrationWarning(_Msg):
+    """A standard run has started although the rig's verification or calibration is overdue
+    or failed (the calibration policy ``warn`` let it start): ``warnings`` in words."""
+
+    type: Literal["calibration_warning"] = "calibration_warning"
+    run_id: str | None
+    warnings: list[str]
+    policy: str = "warn"
+
+
 class Heartbeat(_Msg):
     type: Literal["heartbeat"] = "heartbeat"
     time: float
@@ -130,8 +140,9 @@ class Heartbeat(_Msg):
     dropped_pages: int = 0
 
 
-MESSAGE_TYPES = (Hello, State, Page, Cycles, TripMsg, Heartbeat)
+MESSAGE_TYPES = (Hello, State, Page, Cycles, TripMsg, CalibrationWarning, Heartbeat)
 Message = Annotated[
-    Hello | State | Page | Cycles | TripMsg | Heartbeat, Field(discriminator="type")
+    Hello | State | Page | Cycles | TripMsg | CalibrationWarning | Heartbeat,
+    Field(discriminator="type"),
 ]
 MESSAGE = TypeAdapter(Message)

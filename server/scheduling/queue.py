@@ -32,6 +32,16 @@ log = logging.getLogger("hfrr.queue")
 __all__ = ["MemoryStore", "Queue", "QueueError", "QueueFull", "QueueItem", "QueueStore"]
 
 
+class StartGate(Protocol):
+    """The calibration policy of every standard start (:class:`server.lab.service.LabService`):
+    ``check_start`` gives the warnings or raises (a RuntimeError: the item is refused);
+    ``started`` records them for the run that then started."""
+
+    def check_start(self, spec: TestSpec) -> list[str]: ...
+
+    def started(self, run_id: str | None, warnings: list[str], by: str) -> None: ...
+
+
 class QueueStore(Protocol):
     """Persistence of queue items and the paused flag."""
 
@@ -98,6 +108,8 @@ class Queue:
                 item.note = "the server stopped during this item's run; not restarted"
                 store.save(item)
         self.current: str | None = None
+        #: the start gate (set by the app once the lab service exists; None: no gate)
+        self.gate: StartGate | None = None
 
     # -- operations ---------------------------------------------------------------------
     def listing(self) -> list[QueueItem]:
@@ -208,8 +220,10 @@ class Queue:
                 head.confirmed_by = "auto (simulated rig)"
             if head.status is not QueueStatus.CONFIRMED:
                 return
-            try:
-                snap = svc.command("start", spec=head.spec, by=f"queue:{head.id}").result(10)
+            by = f"queue:{head.id}"
+            try:  # the gate's StartRefused is a RuntimeError: the item ends refused
+                warnings = self.gate.check_start(head.spec) if self.gate else []
+                snap = svc.command("start", spec=head.spec, by=by).result(10)
             except (Busy, Latched):
                 return
             except (StorageError, ValueError, RuntimeError) as exc:
@@ -221,6 +235,9 @@ class Queue:
             head.move(QueueStatus.RUNNING)
             head.started_at = time.time()
             head.run_id = snap.run.run_id if snap.run else None
+            if warnings and self.gate is not None:
+                head.note = "started with calibration warnings: " + "; ".join(warnings)
+                self.gate.started(head.run_id, warnings, by)
             self.store.save(head)
             self.current = head.id
 

@@ -51,6 +51,13 @@ async def start_warnings(request: Request, spec: TestSpec) -> list[str]:
         raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from exc
 
 
+def started(request: Request, run_id: str | None, warnings: list[str], by: str) -> None:
+    """After a start the policy let through with warnings: event and websocket message."""
+    lab: LabService | None = getattr(request.app.state, "lab", None)
+    if lab is not None:
+        lab.started(run_id, warnings, by)
+
+
 class LabView(BaseModel):
     """``GET /api/lab``."""
 

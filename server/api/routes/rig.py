@@ -7,7 +7,7 @@ import asyncio
 from fastapi import APIRouter, HTTPException, Request, status
 
 from server.api.deps import ServiceDep, StateDep, Viewer, Who
-from server.api.routes.lab import start_warnings
+from server.api.routes.lab import start_warnings, started
 from server.devices.rig import RigError
 from server.model.errors import Busy, Latched, StorageError
 from server.model.events import Action, Event
@@ -67,6 +67,7 @@ async def start(spec: TestSpec, svc: ServiceDep, who: Who, request: Request) -> 
     warnings = await start_warnings(request, spec)  # calibration policy: 409 on refuse
     snap = await _control(svc, "start", who, spec)
     snap.warnings = warnings or None
+    started(request, snap.run.run_id if snap.run else None, warnings, who)
     return snap
 
 
