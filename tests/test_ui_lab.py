@@ -155,3 +155,42 @@ def test_lab_page_chart_and_overdue_calibration(srv: Server, page: tuple[Any, li
         c.post("/api/rig/abort")
         wait_for(lambda: c.get("/api/rig").json()["state"]["state"] == "aborted")
     assert all(urlsplit(u).hostname in LOCAL for u in urls if not u.startswith("data:"))
+
+
+def test_overdue_calibration_warns_on_the_dashboard(
+    srv: Server, page: tuple[Any, list[str]]
+) -> None:
+    p, urls = page
+    with srv.op() as c:
+        load = {"kind": "load", "points": [{"reference": 1.96133, "measured": 1.96}]}
+        r = c.post(
+            "/api/lab/calibrations", json={**load, "date": "2024-02-01", "due_date": "2025-02-01"}
+        )
+        assert r.status_code == 200, r.text
+    p.goto(f"{srv.base}/")
+    p.wait_for_selector("#calibration-banner", state="attached")
+    assert p.is_hidden("#calibration-banner")
+    # the next standard start (here from the page's own session): the websocket's
+    # calibration_warning message puts up the banner in words
+    answer = p.evaluate(
+        """async (spec) => {
+            const r = await fetch('/api/rig/start', {method: 'POST', credentials: 'same-origin',
+                headers: {'Content-Type': 'application/json'}, body: JSON.stringify(spec)});
+            return {status: r.status, body: await r.json()};
+        }""",
+        iso_spec("reference-high", duration_s=30, fluid_temperature_c=None),
+    )
+    assert answer["status"] == 200, answer
+    run_id = answer["body"]["run"]["run_id"]
+    p.wait_for_selector("#calibration-banner:not([hidden])")
+    text = p.text_content("#calibration-banner") or ""
+    assert f"Calibration warning: Run {run_id} started although this rig is not fully" in text
+    assert "Load calibration overdue since 2025-02-01" in text
+    assert p.get_attribute("#calibration-banner", "data-run") == run_id
+    p.screenshot(path=str(shots() / "calibration-warning.png"))
+    with srv.op() as c:  # at --speed max the run may have completed already
+        c.post("/api/rig/abort")
+        wait_for(lambda: c.get("/api/rig").json()["state"]["state"] in ("aborted", "completed"))
+    p.click("#calibration-banner .calibration-dismiss")
+    assert p.is_hidden("#calibration-banner")
+    assert all(urlsplit(u).hostname in LOCAL for u in urls if not u.startswith("data:"))

@@ -3,6 +3,7 @@
 
 import { api, fieldErrors } from "./api.js";
 import { Auth } from "./auth.js";
+import { CalibrationBanner } from "./calwarn.js";
 import { SpecForm } from "./form.js";
 import { HistoryPanel } from "./history.js";
 import { LivePlots } from "./plots.js";
@@ -15,6 +16,7 @@ const $ = (id) => document.getElementById(id);
 const TERMINAL = new Set(["completed", "stopped", "aborted", "tripped", "failed"]);
 
 const status = new StatusPanel();
+const calibration = new CalibrationBanner($("notice"));
 const form = new SpecForm($("spec-fields"));
 const picker = new RecipePicker($("recipe-picker"), $("recipe-info"), form);
 const history = new HistoryPanel();
@@ -61,6 +63,9 @@ const link = new LiveLink({
         break;
       case "heartbeat":
         status.onHeartbeat(msg);
+        break;
+      case "calibration_warning": // a standard run started with calibration problems
+        calibration.show(msg);
         break;
       default:
         return;
