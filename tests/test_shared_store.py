@@ -148,3 +148,46 @@ def test_run_files_fall_back_to_the_shared_copy(tmp_path: Path) -> None:
     path.write_bytes(b"r")  # the rig's own file wins
     assert files.base(row) == local
     assert RunFiles(local, None).base(row) == local
+
+
+def test_recorder_copies_a_run_and_retention_and_delete_follow(tmp_path: Path) -> None:
+    from server.storage.recorder import StorageRecorder
+    from server.storage.retention import RetentionPolicy, RetentionTask
+    from tests.test_retention import _age
+    from tests.test_storage import _run, _service
+
+    share = tmp_path / "share"
+    rec = StorageRecorder(tmp_path / "d", rig_id="sim-1", shared_dir=share)
+    try:
+        svc = _service(rec)
+        try:
+            run_id = _run(svc, duration_s=1.0)
+        finally:
+            svc.shutdown()
+        rec.flush()
+        assert isinstance(rec.replica, Replicator) and rec.replica.wait(30)
+        local = rec.data_dir / "runs"
+        copies = replica_root(share, "sim-1") / "runs"
+        names = sorted(p.name for p in local.iterdir() if p.name.startswith(run_id))
+        assert names == [f"{run_id}{s}" for s in (".cycles.hfrr", ".hfrr", ".hfrr.sha256")]
+        for name in names:
+            assert (copies / name).read_bytes() == (local / name).read_bytes(), name
+        # retention decimates the rig's file; the shared copy is the decimated file too
+        _age(rec, run_id, 31)
+        policy = RetentionPolicy(days=30, action="decimate", factor=10)
+        # another rig's retention (shared database) leaves this rig's runs alone
+        other = RetentionTask(rec.db, rec.data_dir, policy, rec.is_recording, rec.retain_swap, "b")
+        assert other.run_once() == []
+        task = RetentionTask(
+            rec.db, rec.data_dir, policy, rec.is_recording, rec.retain_swap, "sim-1"
+        )
+        assert task.run_once() == [run_id]
+        assert rec.replica.wait(30)
+        raw = f"{run_id}.hfrr"
+        assert (copies / raw).read_bytes() == (local / raw).read_bytes()
+        assert rows(copies / raw)[0] == 1000
+        rec.delete(run_id, by="tester")
+        assert rec.replica.wait(30)
+        assert not any(p.name.startswith(run_id) and p.suffix == ".hfrr" for p in copies.iterdir())
+    finally:
+        rec.close()
