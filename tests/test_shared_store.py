@@ -191,3 +191,42 @@ def test_recorder_copies_a_run_and_retention_and_delete_follow(tmp_path: Path) -
         assert not any(p.name.startswith(run_id) and p.suffix == ".hfrr" for p in copies.iterdir())
     finally:
         rec.close()
+
+
+def test_recovery_takes_only_its_own_rigs_runs(tmp_path: Path) -> None:
+    """One database, two rigs: rig-a starting up leaves rig-b's active run to rig-b."""
+    import sqlalchemy as sa
+
+    from server.storage import schema
+    from server.storage.recorder import StorageRecorder
+    from tests.test_storage import _run, _service
+
+    url = f"sqlite:///{tmp_path / 'lab.db'}"
+    b = StorageRecorder(tmp_path / "b", url, rig_id="rig-b")
+    try:
+        svc = _service(b)
+        try:
+            run_id = _run(svc, duration_s=0.5)
+        finally:
+            svc.shutdown()
+        b.flush()
+        with b.db.engine.begin() as conn:  # as if rig-b were still recording it
+            b.db.update_run(conn, run_id, {"state": "running"})
+            seconds = schema.cycle_seconds
+            conn.execute(sa.delete(seconds).where(seconds.c.run_id == run_id))
+    finally:
+        b.close()
+    a = StorageRecorder(tmp_path / "a", url, rig_id="rig-a")
+    try:
+        assert a.recovered == []
+        row = a.db.get_run(run_id)
+        assert row is not None and row.state == "running" and row.samples > 0
+    finally:
+        a.close()
+    b2 = StorageRecorder(tmp_path / "b", url, rig_id="rig-b")
+    try:
+        assert b2.recovered == [run_id]
+        row = b2.db.get_run(run_id)
+        assert row is not None and row.state == "interrupted" and row.samples > 0
+    finally:
+        b2.close()

@@ -145,7 +145,7 @@ class StorageRecorder:
         self.db = RunDatabase(database_url or default_url(self.data_dir), self.data_dir)
         #: the last storage error (None while healthy)
         self.error: str | None = None
-        self.recovered = recover_interrupted(self.db, self.data_dir)
+        self.recovered = recover_interrupted(self.db, self.data_dir, rig_id)
         self.files, self.replica = attach_shared(self.db, self.data_dir, shared_dir, rig_id)
         self._q: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()  # (kind, args...)
         self._lock = threading.Lock()

@@ -47,11 +47,15 @@ def _last_time(path: Path | None) -> float:
     return last[-1].t_last_s if last else math.nan
 
 
-def recover_interrupted(db: RunDatabase, data_dir: Path) -> list[str]:
+def recover_interrupted(db: RunDatabase, data_dir: Path, rig_id: str = "") -> list[str]:
     """Mark runs left ``starting`` / ``running`` (the server died) as ``interrupted``, with
-    their samples, size and summary from what reached the disk. Returns their ids."""
+    their samples, size and summary from what reached the disk. Returns their ids. With
+    ``rig_id`` only that rig's runs: in a shared database another rig's active runs are
+    its own (their files are on its disk, and it may be recording them now)."""
     out = []
     for row in db.runs_in_states(sorted(ACTIVE)):
+        if rig_id and row.rig_id != rig_id:
+            continue
         old = RunState(row.state)
         path = data_dir / row.raw_path if row.raw_path else None
         samples, size, elapsed, mtime, torn = _raw_extent(path)

@@ -124,6 +124,8 @@ class Replicator:
     def note(self, path: Path, size: int) -> None:
         """``path`` (under data_dir) is durable up to ``size`` bytes: copy up to there."""
         rel = self._rel(path)
+        if rel is None:
+            return
         with self._cv:
             want = self._want.get(rel)
             if want is not None and want.size < 0:
@@ -135,25 +137,22 @@ class Replicator:
     def replace(self, path: Path) -> None:
         """``path`` was rewritten (not appended): copy it whole (or remove the copy if the
         local file is gone)."""
-        self._set(self._rel(path), -1)
+        self._set(path, -1)
 
     def remove(self, path: Path) -> None:
         """The local ``path`` was deleted: delete its copy."""
-        self._set(self._rel(path), -2)
+        self._set(path, -2)
 
     def catch_up(self, paths: Iterable[Path]) -> None:
         """After a restart (or with a share new to this rig): note every local file with its
         size on disk, checking the resumed copies' first bytes."""
         for p in paths:
+            rel = self._rel(p)
             with contextlib.suppress(OSError):
                 size = p.stat().st_size
-                rel = self._rel(p)
                 with self._cv:
-                    self.copied.pop(rel, None)  # unknown: measured and checked at copy time
+                    self.copied.pop(rel or "", None)  # unknown: measured at copy time
                 self.note(p, size)
-
-    def shared_path(self, path: Path) -> Path:
-        return self.root / self._rel(path)
 
     def wait(self, timeout_s: float = 30.0) -> bool:
         """True once everything noted so far is on the share (False on timeout)."""
@@ -175,10 +174,18 @@ class Replicator:
         self._thread.join(timeout_s)
 
     # -- the thread ---------------------------------------------------------------------
-    def _rel(self, path: Path) -> str:
-        return Path(path).relative_to(self.local).as_posix()
+    def _rel(self, path: Path) -> str | None:
+        """``path`` relative to the data directory (None, logged: not a file of it)."""
+        try:
+            return Path(path).relative_to(self.local).as_posix()
+        except ValueError:
+            log.warning("shared copy: %s is outside %s; not copied", path, self.local)
+            return None
 
-    def _set(self, rel: str, size: int) -> None:
+    def _set(self, path: Path, size: int) -> None:
+        rel = self._rel(path)
+        if rel is None:
+            return
         with self._cv:
             self._want[rel] = _Want(size)
             self._cv.notify()
@@ -208,16 +215,8 @@ class Replicator:
     def _apply(self, rel: str, want: _Want) -> bool:
         src, dst = self.local / rel, want.dst or self.root / rel
         try:
-            if want.size == -2:
-                dst.unlink(missing_ok=True)
-                self.copied.pop(rel, None)
-            elif want.size == -1:
-                self._copy_whole(src, dst, rel)
-            else:
-                self._append(src, dst, rel, want.size)
-                self.lags_s.append(time.monotonic() - want.noted_at)
-                del self.lags_s[:-MAX_LAGS]
-        except OSError as exc:
+            self._do(rel, want, src, dst)
+        except Exception as exc:  # OSError mostly; anything else must not end the thread
             if self.error is None:
                 log.error("shared copy of %s failed (retrying): %s", rel, exc)
             self.error = f"{rel}: {exc}"
@@ -226,6 +225,17 @@ class Replicator:
             log.warning("shared copies work again (after: %s)", self.error)
             self.error = None
         return True
+
+    def _do(self, rel: str, want: _Want, src: Path, dst: Path) -> None:
+        if want.size == -2:
+            dst.unlink(missing_ok=True)
+            self.copied.pop(rel, None)
+        elif want.size == -1:
+            self._copy_whole(src, dst, rel)
+        else:
+            self._append(src, dst, rel, want.size)
+            self.lags_s.append(time.monotonic() - want.noted_at)
+            del self.lags_s[:-MAX_LAGS]
 
     def _append(self, src: Path, dst: Path, rel: str, upto: int) -> None:
         have = self.copied.get(rel)
