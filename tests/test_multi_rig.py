@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import secrets
 import threading
+import time
 from collections.abc import Iterator
 from typing import Any
 
@@ -222,6 +223,7 @@ def test_rig_b_runs_read_from_rig_a_through_the_share(tmp_path: Any, pg_url: str
             assert r.status_code == 200, r.text
             run_id = r.json()["run"]["run_id"]
             wait_for(lambda: cb.get(f"/api/runs/{run_id}").json()["samples"] >= 40_000, 60)
+        time.sleep(0.3)  # not just after a flush (that progress is committed right after one)
         b.stop(signal.SIGKILL)
         assert b.proc.returncode == -signal.SIGKILL
         local = b.data_dir / "runs" / f"{run_id}.hfrr"
