@@ -49,6 +49,7 @@ SPEC = {"controller": "dac", "frequency_hz": 50, "amplitude_um": 200, "ramp_s": 
 
 
 def lag(tmp: Path, seconds: float) -> np.ndarray:
+    (tmp / "lag-share").mkdir()
     rec = StorageRecorder(tmp / "lag", rig_id="bench", shared_dir=tmp / "lag-share")
     svc = RigService(SimulatedRig(speed=1.0), lambda m: None, rig_id="bench", recorder=rec)
     svc.start_worker()
@@ -97,6 +98,7 @@ def last_t(path: Path) -> float:
 
 def serve_and_kill(tmp: Path, run_s: float, repeat: int, kills: int) -> tuple[float, float, list]:
     share = tmp / "share"
+    share.mkdir()
     env = {"HFRR_DATABASE_URL": f"sqlite:///{tmp / 'lab.db'}", "HFRR_SHARED_DATA_DIR": str(share)}
     a = start_server(tmp / "rig-a", "--speed", "max", "--rig-id", "rig-a", env=env)
     b = start_server(tmp / "rig-b", "--speed", "max", "--rig-id", "rig-b", env=env)

@@ -129,6 +129,7 @@ FLUSH_S = 0.5
 def two_rigs(tmp_path: Any, pg_url: str, *args: str) -> tuple[Server, Server, Any]:
     """rig-a and rig-b on one PostgreSQL and one shared directory (their own data dirs)."""
     share = tmp_path / "share"
+    share.mkdir()
     env = {"HFRR_DATABASE_URL": pg_url, "HFRR_SHARED_DATA_DIR": str(share)}
     up: dict[str, Server] = {}
 

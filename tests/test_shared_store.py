@@ -27,6 +27,7 @@ def rows(path: Path) -> tuple[int, str | None]:
 def dirs(tmp_path: Path) -> tuple[Path, Path, Path]:
     local, shared = tmp_path / "rig", tmp_path / "share"
     (local / "runs").mkdir(parents=True)
+    shared.mkdir()
     return local, shared, local / "runs" / "rig-b-1.hfrr"
 
 
@@ -105,13 +106,13 @@ def test_replace_remove_and_a_failing_share(tmp_path: Path) -> None:
     local, shared, path = dirs(tmp_path)
     side = path.with_name(path.name + ".sha256")
     side.write_text("0" * 64 + "  rig-b-1.hfrr\n")
-    shared.write_text("not a directory yet")  # the share is not mounted: copies fail
+    shared.rmdir()  # the share is not mounted: copies fail, and nothing is made in its place
     rep = Replicator(local, shared, "rig-b", retry_s=0.05)
     try:
         rep.replace(side)
         assert not rep.wait(0.3)
-        assert rep.error is not None and side.name in rep.error
-        shared.unlink()  # mounted again: the pending copy goes through
+        assert rep.error is not None and "not mounted" in rep.error and not shared.exists()
+        shared.mkdir()  # mounted again: the pending copy goes through
         assert rep.wait(10)
         copy = replica_root(shared, "rig-b") / "runs" / side.name
         assert copy.read_text() == side.read_text() and rep.error is None
@@ -157,6 +158,7 @@ def test_recorder_copies_a_run_and_retention_and_delete_follow(tmp_path: Path) -
     from tests.test_storage import _run, _service
 
     share = tmp_path / "share"
+    share.mkdir()
     rec = StorageRecorder(tmp_path / "d", rig_id="sim-1", shared_dir=share)
     try:
         svc = _service(rec)

@@ -17,7 +17,9 @@ local file, or that is longer, is replaced whole, atomically).
 Files that are rewritten rather than appended (the SHA-256 sidecar, a raw file swapped by
 retention) are copied whole to a temporary name and renamed over (:meth:`Replicator.replace`);
 a deleted run's copies are removed (:meth:`Replicator.remove`). A failing share is logged
-and retried every ``retry_s``; the rig's run is not affected.
+and retried every ``retry_s``; the rig's run is not affected. The shared directory itself
+must exist (it is never created here, so an unmounted share is an error, not a copy onto
+the rig's own disk); ``<rig_id>/runs`` below it is created as needed.
 """
 
 from __future__ import annotations
@@ -227,6 +229,9 @@ class Replicator:
         return True
 
     def _do(self, rel: str, want: _Want, src: Path, dst: Path) -> None:
+        share = self.root.parent
+        if not share.is_dir():  # never made here: an unmounted share would fill the rig's disk
+            raise FileNotFoundError(f"the shared directory {share} is not there (not mounted?)")
         if want.size == -2:
             dst.unlink(missing_ok=True)
             self.copied.pop(rel, None)
