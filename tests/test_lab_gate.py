@@ -5,11 +5,19 @@ servers at --speed max; a fresh rig has no calibration and no verification: prob
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
+from server.lab.service import LabService
 from server.model.messages import MESSAGE
+from server.model.queue import QueueStatus
+from server.model.states import RunState
+from server.scheduling.queue import Queue
+from server.spec import TestSpec
+from server.storage.recorder import StorageRecorder
 from tests.conftest import Server, wait_for, ws_until
 from tests.test_server import ws_connect
+from tests.test_storage import _service
 from tests.test_verification import finish, iso_spec
 
 #: A short ISO 12156-1 run (a standard run) without the heating phase.
@@ -23,25 +31,32 @@ def queued_item(c: Any, item_id: str) -> dict[str, Any] | None:
     return item if item and item["status"] in ("done", "running") else None
 
 
-def test_refuse_policy_refuses_a_queued_standard_run(
-    server_factory: Callable[..., Server],
-) -> None:
-    srv = server_factory("--speed", "max", env={"HFRR_CALIBRATION_POLICY": "refuse"})
-    with srv.op() as c:
-        r = c.post("/api/queue", json={"spec": STANDARD})
-        assert r.status_code == 200, r.text
-        item_id = r.json()["added"][0]["id"]
-        item = wait_for(lambda: queued_item(c, item_id), 30)
-        assert item["status"] == "done" and item["outcome"] == "refused"
-        assert item["run_id"] is None
-        assert "calibration policy 'refuse'" in item["note"]
-        assert "stroke calibration missing" in item["note"]
-        assert c.get("/api/rig").json()["state"]["state"] == "idle"
+def test_refuse_policy_refuses_a_queued_standard_run(tmp_path: Path) -> None:
+    """The queue runner with the app's parts (recorder, rig service, lab service, queue)."""
+    rec = StorageRecorder(tmp_path / "d", rig_id="rig-q")
+    svc = _service(rec)
+    try:
+        queue = Queue(rec.queue_store(), svc, auto_confirm=True)
+        queue.gate = LabService(svc, rec.db.engine, "refuse")
+        (item,) = queue.add([TestSpec(**STANDARD)], by="tester")
+        queue.step()
+        assert item.status is QueueStatus.DONE and item.outcome == "refused"
+        assert item.run_id is None and item.note is not None
+        assert "calibration policy 'refuse'" in item.note
+        assert "stroke calibration missing" in item.note
+        assert svc.machine.state is RunState.IDLE and svc.run is None
+        stored = {i.id: i for i in rec.queue_store().load()}[item.id]
+        assert stored.outcome == "refused" and stored.note == item.note
         # a run that follows no standard is not gated: the queue goes on with it
-        r = c.post("/api/queue", json={"spec": {"controller": "dac", "duration_s": 1}})
-        item = wait_for(lambda: queued_item(c, r.json()["added"][0]["id"]), 30)
-        assert item["status"] in ("running", "done") and item["outcome"] != "refused"
-        assert item["run_id"] and not item["note"]
+        (plain,) = queue.add([TestSpec(controller="dac", duration_s=0.2)], by="tester")
+        queue.step()
+        assert plain.status is QueueStatus.RUNNING and plain.run_id and not plain.note
+        wait_for(lambda: svc.machine.state is RunState.COMPLETED, 60)
+        queue.step()
+        assert plain.status is QueueStatus.DONE and plain.outcome is RunState.COMPLETED
+    finally:
+        svc.shutdown()
+        rec.close()
 
 
 def test_warn_policy_runs_a_queued_standard_run_and_says_why(
