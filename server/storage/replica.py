@@ -56,13 +56,6 @@ class _Want:
     dst: Path | None = None  # a removal outside this rig's copies (another rig's run)
 
 
-class _Writer(Protocol):
-    @property
-    def path(self) -> Path: ...
-    @property
-    def size(self) -> int: ...
-
-
 class _Run(Protocol):
     """What the replicator needs of the recorder's OpenRun."""
 
