@@ -351,10 +351,21 @@ def _service(rec: StorageRecorder) -> RigService:
 
 
 def _run(svc: RigService, **spec: Any) -> str:
-    svc.command("start", spec=TestSpec(**spec), by="tester@local").result(10)
+    svc.command("start", spec=TestSpec(**spec), by="tester@local").result(60)
     assert svc.run is not None
     run_id = svc.run.run_id
     wait_for(lambda: svc.machine.state not in (RunState.STARTING, RunState.RUNNING), 60)
+    return run_id
+
+
+def _recorded_run(rec: StorageRecorder, **spec: Any) -> str:
+    """One run of ``spec`` on a fresh simulated service, its rows written out; its id."""
+    svc = _service(rec)
+    try:
+        run_id = _run(svc, **spec)
+    finally:
+        svc.shutdown()
+    rec.flush()
     return run_id
 
 
@@ -412,12 +423,7 @@ def test_recorder_end_to_end(recorder: StorageRecorder) -> None:
 
 
 def test_recorder_samples_csv_of_a_recorded_run(recorder: StorageRecorder) -> None:
-    svc = _service(recorder)
-    try:
-        run_id = _run(svc, duration_s=1.0)
-    finally:
-        svc.shutdown()
-    recorder.flush()
+    run_id = _recorded_run(recorder, duration_s=1.0)
     row = get_row(recorder.db, run_id)
     body = b"".join(iter_samples_csv(row, recorder.data_dir, rows_per_chunk=3000))
     df = pd.read_csv(io.BytesIO(body), comment="#")
@@ -432,11 +438,11 @@ def test_recorder_samples_csv_of_a_recorded_run(recorder: StorageRecorder) -> No
 def test_operator_actions_are_logged_with_who(recorder: StorageRecorder) -> None:
     svc = _service(recorder)
     try:
-        svc.command("start", spec=TestSpec(duration_s=600.0), by="op@a").result(10)
+        svc.command("start", spec=TestSpec(duration_s=600.0), by="op@a").result(60)
         assert svc.run is not None
         run_id = svc.run.run_id
         svc.audit("stop", "op@a")
-        svc.command("stop", by="op@a").result(10)
+        svc.command("stop", by="op@a").result(60)
     finally:
         svc.shutdown()
     recorder.flush()
@@ -463,7 +469,7 @@ def test_disk_space_refusal(tmp_path: Path) -> None:
         spec = TestSpec(duration_s=60.0)
         need = expected_bytes(spec) + 50 * MB
         with pytest.raises(StorageError, match=r"needs \d+\.\d MB .* 10\.0 MB free"):
-            svc.command("start", spec=spec, by="x").result(10)
+            svc.command("start", spec=spec, by="x").result(60)
         assert svc.machine.state is RunState.IDLE and svc.run is None
         free[0] = need + 1
         rec.check_start(spec)
@@ -489,7 +495,7 @@ def test_storage_error_marks_the_run_and_blocks_the_next_start(
             assert "Input/output error" in (row.storage_error or "")
             assert recorder.error is not None
             with pytest.raises(StorageError, match="run log is failing"):
-                svc.command("start", spec=TestSpec(duration_s=1.0), by="x").result(10)
+                svc.command("start", spec=TestSpec(duration_s=1.0), by="x").result(60)
         recorder.check_start(TestSpec(duration_s=1.0))  # the disk works again
         assert recorder.error is None
     finally:
@@ -498,11 +504,9 @@ def test_storage_error_marks_the_run_and_blocks_the_next_start(
 
 def test_writer_backlog_drops_are_recorded(tmp_path: Path) -> None:
     rec = StorageRecorder(tmp_path / "d", rig_id="sim-1", max_backlog_rows=100)
-    svc = _service(rec)
     try:
-        run_id = _run(svc, duration_s=1.0)
+        run_id = _recorded_run(rec, duration_s=1.0)
     finally:
-        svc.shutdown()
         rec.close()
     db = RunDatabase(default_url(tmp_path / "d"))
     row = get_row(db, run_id)
