@@ -29,7 +29,7 @@ import logging
 import os
 import threading
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -64,7 +64,7 @@ class _Run(Protocol):
     @property
     def failed(self) -> str | None: ...
     @property
-    def writers(self) -> tuple[Any, ...]: ...
+    def writers(self) -> Sequence[Any]: ...
 
 
 class Replicator:
