@@ -151,9 +151,9 @@ def test_lab_page_chart_and_overdue_calibration(srv: Server, page: tuple[Any, li
         "document.querySelector(\".rig-card[data-rig='rig-ui']\").dataset.state)"
     )
     p.screenshot(path=str(shots() / "lab.png"), full_page=True)
-    with srv.op() as c:
+    with srv.op() as c:  # at --speed max the 30 s run may be over before the abort
         c.post("/api/rig/abort")
-        wait_for(lambda: c.get("/api/rig").json()["state"]["state"] == "aborted")
+        wait_for(lambda: c.get("/api/rig").json()["state"]["state"] in ("aborted", "completed"))
     assert all(urlsplit(u).hostname in LOCAL for u in urls if not u.startswith("data:"))
 
 
@@ -168,8 +168,8 @@ def test_overdue_calibration_warns_on_the_dashboard(
         )
         assert r.status_code == 200, r.text
     p.goto(f"{srv.base}/")
+    # (the banner may already show the previous test's warned run: this rig's last run)
     p.wait_for_selector("#calibration-banner", state="attached")
-    assert p.is_hidden("#calibration-banner")
     # the next standard start (here from the page's own session): the websocket's
     # calibration_warning message puts up the banner in words
     answer = p.evaluate(
@@ -182,12 +182,19 @@ def test_overdue_calibration_warns_on_the_dashboard(
     )
     assert answer["status"] == 200, answer
     run_id = answer["body"]["run"]["run_id"]
-    p.wait_for_selector("#calibration-banner:not([hidden])")
+    p.wait_for_selector(f"#calibration-banner[data-run='{run_id}']:not([hidden])")
     text = p.text_content("#calibration-banner") or ""
     assert f"Calibration warning: Run {run_id} started although this rig is not fully" in text
     assert "Load calibration overdue since 2025-02-01" in text
     assert p.get_attribute("#calibration-banner", "data-run") == run_id
     p.screenshot(path=str(shots() / "calibration-warning.png"))
+    # a page opened after the start gets the warnings of its run from the lab status
+    p.reload()
+    p.wait_for_selector("#calibration-banner:not([hidden])")
+    assert "Load calibration overdue since 2025-02-01" in (
+        p.text_content("#calibration-banner") or ""
+    )
+    assert p.get_attribute("#calibration-banner", "data-run") == run_id
     with srv.op() as c:  # at --speed max the run may have completed already
         c.post("/api/rig/abort")
         ended = ("aborted", "completed", "tripped")

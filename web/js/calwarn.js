@@ -1,7 +1,9 @@
 // The calibration warning banner: a standard run started although this rig's verification or
 // calibration is overdue or failed (HFRR_CALIBRATION_POLICY=warn), told by the websocket's
-// `calibration_warning` message. It stays until dismissed or the next warned start replaces it.
+// `calibration_warning` message (or, for a page opened later, the lab status). It stays until
+// dismissed or the next warned start replaces it.
 
+import { getJSON } from "./api.js";
 import { el } from "./format.js";
 
 export class CalibrationBanner {
@@ -32,6 +34,17 @@ export class CalibrationBanner {
 
   hide() {
     this.node.hidden = true;
+  }
+
+  /** On (re)connecting (`hello`): a page opened after the warned start asks the lab status
+   * (GET /api/lab: this rig's warnings of its last start) and shows them for its run. */
+  async recall(rigId, run) {
+    if (!run || !rigId || this.node.dataset.run === run.run_id) return;
+    const got = await getJSON("/api/lab");
+    const rig = got.ok ? (got.data.rigs || []).find((r) => r.rig_id === rigId) : null;
+    if (rig && rig.run_id === run.run_id && (rig.start_warnings || []).length) {
+      this.show({ run_id: run.run_id, warnings: rig.start_warnings });
+    }
   }
 }
 

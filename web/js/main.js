@@ -41,6 +41,7 @@ const link = new LiveLink({
     switch (msg.type) {
       case "hello":
         status.onHello(msg);
+        calibration.recall(msg.rig && msg.rig.rig_id, msg.run);
         plots.setRun(msg.run);
         queue.refresh();
         if (msg.role && msg.role !== auth.role) auth.refresh();
