@@ -112,6 +112,15 @@ class RetentionEvent(_Event):
     bytes_after: int
 
 
+class CalibrationWarningEvent(_Event):
+    """A standard run started although the rig's verification or calibration is overdue or
+    failed (``HFRR_CALIBRATION_POLICY=warn``); ``warnings`` say which, in words."""
+
+    type: Literal["calibration_warning"] = "calibration_warning"
+    warnings: list[str]
+    policy: str = "warn"
+
+
 Event = Annotated[
     StateChange
     | ControlAction
@@ -119,7 +128,8 @@ Event = Annotated[
     | StorageErrorEvent
     | LinkEvent
     | CentringEvent
-    | RetentionEvent,
+    | RetentionEvent
+    | CalibrationWarningEvent,
     Field(discriminator="type"),
 ]
 EVENT = TypeAdapter(Event)

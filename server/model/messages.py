@@ -124,6 +124,16 @@ class TripMsg(_Msg):
     values: Values = Field(default_factory=dict)
 
 
+class CalibrationWarning(_Msg):
+    """A standard run has started although the rig's verification or calibration is overdue
+    or failed (the calibration policy ``warn`` let it start): ``warnings`` in words."""
+
+    type: Literal["calibration_warning"] = "calibration_warning"
+    run_id: str | None
+    warnings: list[str]
+    policy: str = "warn"
+
+
 class Heartbeat(_Msg):
     type: Literal["heartbeat"] = "heartbeat"
     time: float
@@ -141,8 +151,9 @@ class QueueMsg(_Msg):
     queue: QueueSnapshot
 
 
-MESSAGE_TYPES = (Hello, State, Page, Cycles, TripMsg, Heartbeat, QueueMsg)
+MESSAGE_TYPES = (Hello, State, Page, Cycles, TripMsg, CalibrationWarning, Heartbeat, QueueMsg)
 Message = Annotated[
-    Hello | State | Page | Cycles | TripMsg | Heartbeat | QueueMsg, Field(discriminator="type")
+    Hello | State | Page | Cycles | TripMsg | CalibrationWarning | Heartbeat | QueueMsg,
+    Field(discriminator="type"),
 ]
 MESSAGE = TypeAdapter(Message)

@@ -3,6 +3,7 @@
 
 import { api, fieldErrors } from "./api.js";
 import { Auth } from "./auth.js";
+import { CalibrationBanner } from "./calwarn.js";
 import { SpecForm } from "./form.js";
 import { HistoryPanel } from "./history.js";
 import { LivePlots } from "./plots.js";
@@ -15,6 +16,7 @@ const $ = (id) => document.getElementById(id);
 const TERMINAL = new Set(["completed", "stopped", "aborted", "tripped", "failed"]);
 
 const status = new StatusPanel();
+const calibration = new CalibrationBanner($("notice"));
 const form = new SpecForm($("spec-fields"));
 const picker = new RecipePicker($("recipe-picker"), $("recipe-info"), form);
 const history = new HistoryPanel();
@@ -40,6 +42,7 @@ const link = new LiveLink({
       case "hello":
         status.onHello(msg);
         awaitRecord(msg.state, msg.run);
+        calibration.recall(msg.rig && msg.rig.rig_id, msg.run);
         plots.setRun(msg.run);
         queue.refresh(); // catch up on changes made while this page was not connected
         if (msg.role && msg.role !== auth.role) auth.refresh();
@@ -65,6 +68,9 @@ const link = new LiveLink({
         break;
       case "queue": // any change of the queue, from any screen or the runner
         queue.onMessage(msg.queue);
+        break;
+      case "calibration_warning": // a standard run started with calibration problems
+        calibration.show(msg);
         break;
       default:
         return;

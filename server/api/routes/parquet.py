@@ -50,7 +50,7 @@ def samples_parquet(
     row = _row(rec, run_id)
     from server.storage.parquet import iter_samples_parquet  # pyarrow: on first use only
 
-    body = iter_samples_parquet(row, rec.data_dir, win, live=rec.is_recording(run_id))
+    body = iter_samples_parquet(row, rec.files.base(row), win, live=rec.is_recording(run_id))
     return _response(body, f"{run_id}-samples{win.suffix}.parquet")
 
 

@@ -198,7 +198,8 @@ def cycles_json(
 
 @csv_download("/{run_id}/samples.csv", "Raw 10 kHz samples as CSV (streamed)")
 def samples_csv(run_id: str, rec: RunLogDep, _: Viewer, win: SampleWindowDep) -> StreamingResponse:
-    body = iter_samples_csv(_row(rec, run_id), rec.data_dir, win, live=rec.is_recording(run_id))
+    row = _row(rec, run_id)
+    body = iter_samples_csv(row, rec.files.base(row), win, live=rec.is_recording(run_id))
     return _csv_response(body, f"{run_id}-samples{win.suffix}.csv")
 
 
@@ -207,7 +208,7 @@ def samples_csv(run_id: str, rec: RunLogDep, _: Viewer, win: SampleWindowDep) ->
 )
 def slow_csv(run_id: str, rec: RunLogDep, _: Viewer) -> StreamingResponse:
     row = _row(rec, run_id)
-    body = iter_slow_csv(row, rec.data_dir, live=rec.is_recording(run_id))
+    body = iter_slow_csv(row, rec.files.base(row), live=rec.is_recording(run_id))
     return _csv_response(body, f"{run_id}-slow.csv")
 
 
@@ -218,7 +219,8 @@ def slow_json(
     _: Viewer,
     max_points: MaxPoints = None,
 ) -> CycleColumns:
-    return slow_columns_json(_row(rec, run_id), rec.data_dir, max_points)
+    row = _row(rec, run_id)
+    return slow_columns_json(row, rec.files.base(row), max_points)
 
 
 @router.delete("/{run_id}", summary="Delete a run and its data (operator; 409 while running)")
