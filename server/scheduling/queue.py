@@ -121,6 +121,8 @@ class Queue:
         self.revision = 0
         #: called with the new snapshot after every change, outside the queue's lock
         self.on_change: Callable[[QueueSnapshot], None] | None = None
+        #: the start gate (set by the app once the lab service exists; None: no gate)
+        self.gate: StartGate | None = None
 
     def _changed(self) -> None:
         """Tell ``on_change`` (a failure there is logged; the change itself stands)."""
@@ -130,8 +132,6 @@ class Queue:
             self.on_change(self.snapshot(finished=CHANGE_FINISHED))
         except Exception:
             log.exception("queue change notification failed")
-        #: the start gate (set by the app once the lab service exists; None: no gate)
-        self.gate: StartGate | None = None
 
     # -- operations ---------------------------------------------------------------------
     def listing(self) -> list[QueueItem]:
