@@ -12,7 +12,6 @@ pty, stops, aborts, trips on travel and loses the host's heartbeat.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import re
@@ -22,13 +21,12 @@ import struct
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-from websockets.sync.client import ClientConnection, connect
 
 from server.controllers.base import make_controller
 from server.controllers.gains import ControllerKind
@@ -45,13 +43,16 @@ from server.devices.sim.centring import (
 )
 from server.devices.sim.kernel import OUT_XM, quantise
 from server.devices.sim.simulator import Simulation
-from tests.conftest import Emulator, Server, start_server, wait_for
+from tests.conftest import Emulator, Server, start_server, wait_for, ws_until
 from tests.test_serial_dsp import (
+    DAC_SPEC,
     DEAF_DSP_ARGS,
-    centred_drive,
-    check_centred_drive,
+    centring_before_the_drive,
+    check_stop_during_centring,
+    cycles_until_end,
     heartbeat_lost_during_centring,
-    stop_during_centring,
+    is_end,
+    ws_connect,
 )
 
 pytestmark = pytest.mark.timeout(180)
@@ -59,8 +60,6 @@ pytestmark = pytest.mark.timeout(180)
 ROOT = Path(__file__).resolve().parents[1]
 FIRMWARE = ROOT / "firmware"
 DOC = ROOT / "docs" / "dsp-protocol.md"
-TERMINAL = {"completed", "stopped", "aborted", "tripped", "failed"}
-DAC_SPEC = {"controller": "dac", "frequency_hz": 50, "amplitude_um": 200, "ramp_s": 0.3}
 
 
 @pytest.fixture(scope="module")
@@ -556,28 +555,6 @@ def firmware(build: Path) -> Iterator[Firmware]:
     fw.stop()
 
 
-@contextlib.contextmanager
-def ws_connect(s: Server) -> Iterator[ClientConnection]:
-    with connect(s.ws_url, additional_headers={"Authorization": f"Bearer {s.operator}"}) as ws:
-        assert json.loads(ws.recv(timeout=10))["type"] == "hello"
-        yield ws
-
-
-def until(
-    ws: ClientConnection, pred: Callable[[dict[str, Any]], bool], timeout: float = 30.0
-) -> dict[str, Any]:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        m: dict[str, Any] = json.loads(ws.recv(timeout=max(0.05, deadline - time.monotonic())))
-        if pred(m):
-            return m
-    raise AssertionError("message not seen")
-
-
-def is_end(m: dict[str, Any]) -> bool:
-    return m["type"] == "state" and m["state"]["state"] in TERMINAL
-
-
 def post(s: Server, path: str, body: dict[str, Any] | None = None) -> dict[str, Any]:
     with s.op() as c:
         r = c.post(path, json=body) if body is not None else c.post(path)
@@ -602,13 +579,7 @@ def test_server_runs_dac_on_the_firmware_and_stops_aborts_and_trips(
         # a whole DAC run at 50 Hz / 200 um
         with ws_connect(srv) as ws:
             post(srv, "/api/rig/start", {**DAC_SPEC, "duration_s": 3.0})
-            cycles = []
-            while True:
-                m = json.loads(ws.recv(timeout=10))
-                if m["type"] == "cycles":
-                    cycles.extend(m["metrics"])
-                if is_end(m):
-                    break
+            cycles, m = cycles_until_end(ws)
         assert m["state"]["state"] == "completed", m
         late = np.array([c["amplitude_um"] for c in cycles if c["t_s"] >= 1.5])
         err = late / 200.0 - 1.0
@@ -628,9 +599,9 @@ def test_server_runs_dac_on_the_firmware_and_stops_aborts_and_trips(
         for i, (action, outcome) in enumerate((("stop", "stopped"), ("abort", "aborted"))):
             with ws_connect(srv) as ws:
                 post(srv, "/api/rig/start", {**DAC_SPEC, "duration_s": 30.0})
-                until(ws, lambda m: m["type"] == "cycles" and m["metrics"][-1]["t_s"] >= 0.5)
+                ws_until(ws, lambda m: m["type"] == "cycles" and m["metrics"][-1]["t_s"] >= 0.5)
                 post(srv, f"/api/rig/{action}")
-                end = until(ws, is_end, timeout=10.0)
+                end = ws_until(ws, is_end, timeout=10.0)
             assert end["state"]["state"] == outcome, end
             _, line = firmware.wait_line(lambda s: s.startswith("OUTPUT_OFF"), 5.0, nth=i + 2)
             assert line.endswith("driving=False")
@@ -643,8 +614,8 @@ def test_server_runs_dac_on_the_firmware_and_stops_aborts_and_trips(
         }  # fmt: skip
         with ws_connect(srv) as ws:
             post(srv, "/api/rig/start", spec)
-            trip = until(ws, lambda m: m["type"] == "trip", timeout=10.0)
-            end = until(ws, is_end, timeout=10.0)
+            trip = ws_until(ws, lambda m: m["type"] == "trip", timeout=10.0)
+            end = ws_until(ws, is_end, timeout=10.0)
         assert trip["reason"] == "travel" and end["state"]["state"] == "tripped"
         _, line = firmware.wait_line(lambda s: s.startswith("TRIP travel"))
         assert "driving=False heater=off" in line
@@ -660,7 +631,7 @@ def test_host_killed_mid_run_the_firmware_watchdog_switches_the_coil_off(
     try:
         with ws_connect(srv) as ws:
             post(srv, "/api/rig/start", {**DAC_SPEC, "duration_s": 30.0})
-            until(ws, lambda m: m["type"] == "cycles" and m["metrics"][-1]["t_s"] >= 0.5)
+            ws_until(ws, lambda m: m["type"] == "cycles" and m["metrics"][-1]["t_s"] >= 0.5)
         t_kill = time.monotonic()
         os.kill(srv.proc.pid, signal.SIGKILL)
         srv.proc.wait(10)
@@ -742,28 +713,12 @@ def test_c_heater_loop_gives_the_python_heater_loop_duties(build: Path) -> None:
 
 
 def test_firmware_centres_a_plate_left_off_centre_before_the_drive(firmware: Firmware) -> None:
-    rig = SerialDspRig(firmware.path)
-    rig.connect()
-    try:
-        blocks, t_motion = centred_drive(rig, 2.4)
-    finally:
-        rig.close()
-    r = check_centred_drive(blocks, t_motion)
-    assert re.search(r"^CENTRED .*result=centred", firmware.text(), re.M)
+    r = centring_before_the_drive(firmware.path, firmware.text)
     print(f"firmware centring: {r}")
 
 
 def test_stop_during_the_firmware_centring_switches_the_coil_off(firmware: Firmware) -> None:
-    rig = SerialDspRig(firmware.path)
-    rig.connect()
-    try:
-        stop_during_centring(rig)
-    finally:
-        rig.close()
-    text = firmware.text()
-    after = text[text.rindex("\nCENTRING ") :]
-    assert re.search(r"^STOP .*from=running driving=False$", after, re.M)
-    assert "START_MOTION" not in after and "CENTRED" not in after  # the drive never started
+    check_stop_during_centring(firmware.path, firmware.text)
 
 
 def test_heartbeat_loss_during_the_firmware_centring_trips_with_the_coil_off(
@@ -771,11 +726,6 @@ def test_heartbeat_loss_during_the_firmware_centring_trips_with_the_coil_off(
 ) -> None:
     fw = Firmware(host_bin(build), *DEAF_DSP_ARGS)
     try:
-        rig = SerialDspRig(fw.path)
-        rig.connect()
-        try:
-            heartbeat_lost_during_centring(rig, fw.text)
-        finally:
-            rig.close()
+        heartbeat_lost_during_centring(fw.path, fw.text)
     finally:
         fw.stop()

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import json
 import os
 import re
 import signal
@@ -33,7 +32,7 @@ from server.devices.sim.options import SimulationOptions
 from server.devices.sim.simulated_rig import SimulatedRig
 from server.devices.sim.thermal import StabilityDetector
 from server.spec import TestSpec
-from tests.conftest import Emulator, Server, start_server, wait_for
+from tests.conftest import Emulator, Server, start_server, wait_for, ws_recv, ws_until
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -58,20 +57,36 @@ def collect(rig: SerialDspRig | SimulatedRig, duration_s: float) -> list[SampleB
     return blocks
 
 
-def run_dac(url: str, duration_s: float, **rig_options: Any) -> tuple[list[SampleBlock], RigHealth]:
-    """Connect a driver to ``url``, run DAC_CONFIG for ``duration_s`` of samples (or until a
-    trip), stop; the blocks and the health after the stop."""
+@contextlib.contextmanager
+def connected(url: str, **rig_options: Any) -> Iterator[SerialDspRig]:
+    """A driver connected to the DSP at ``url``, closed at the end."""
     rig = SerialDspRig(url, **rig_options)
     rig.connect()
     try:
-        rig.configure(DAC_CONFIG)
-        rig.start()
-        rig.start_motion()
+        yield rig
+    finally:
+        rig.close()
+
+
+def drive(rig: SerialDspRig | SimulatedRig, config: DriveConfig) -> None:
+    """CONFIGURE, START and START_MOTION: the samples stream and the coil drives."""
+    rig.configure(config)
+    rig.start()
+    rig.start_motion()
+
+
+def run_dac(url: str, duration_s: float, **rig_options: Any) -> tuple[list[SampleBlock], RigHealth]:
+    """Connect a driver to ``url``, run DAC_CONFIG for ``duration_s`` of samples (or until a
+    trip), stop; the blocks and the health after the stop."""
+    with connected(url, **rig_options) as rig:
+        drive(rig, DAC_CONFIG)
         blocks = collect(rig, duration_s)
         rig.stop()
         return blocks, rig.health()
-    finally:
-        rig.close()
+
+
+def assert_no_trip(blocks: list[SampleBlock]) -> None:
+    assert all(b.trip is None for b in blocks), [(b.trip, b.trip_values) for b in blocks if b.trip]
 
 
 def column(blocks: list[SampleBlock], name: str) -> np.ndarray:
@@ -101,7 +116,7 @@ def test_driver_dac_reaches_target_and_equals_the_simulated_rig(shared_emu: Emul
         health = rig.health()
     finally:
         rig.close()
-    assert all(b.trip is None for b in blocks), [(b.trip, b.trip_values) for b in blocks if b.trip]
+    assert_no_trip(blocks)
     t = column(blocks, "t_s")
     assert t.size >= 24_000
     np.testing.assert_allclose(np.diff(t), 1e-4, rtol=0, atol=1e-9)  # no gap, SI seconds
@@ -131,9 +146,7 @@ def test_driver_dac_reaches_target_and_equals_the_simulated_rig(shared_emu: Emul
     # the same test on the simulated rig, sample index by sample index
     sim = SimulatedRig(speed=None)
     sim.connect()
-    sim.configure(DAC_CONFIG)
-    sim.start()
-    sim.start_motion()
+    drive(sim, DAC_CONFIG)
     sim_amp = column(collect(sim, 2.5), "amplitude_m")
     sim.close()
     n = min(sim_amp.size, amp.size)
@@ -159,9 +172,7 @@ def test_decimated_link_for_a_slower_line(shared_emu: Emulator) -> None:
 
 
 def test_nack_names_the_error_and_nothing_starts(shared_emu: Emulator) -> None:
-    rig = SerialDspRig(shared_emu.path)
-    rig.connect()
-    try:
+    with connected(shared_emu.path) as rig:
         too_fast = DAC_CONFIG.model_copy(update={"frequency_hz": 3000.0})  # > 10 kHz / 4
         with pytest.raises(RigError, match=r"NACK bad_value .*offset 24: frequency_hz"):
             rig.configure(too_fast)
@@ -173,42 +184,7 @@ def test_nack_names_the_error_and_nothing_starts(shared_emu: Emulator) -> None:
             rig.configure(DAC_CONFIG.model_copy(update={"gains": {"kp": -1.0}}))
         assert rig.health().counters["nacks"] == 1
         assert not rig.health().driving
-    finally:
-        rig.close()
     assert "NACK CONFIGURE bad_value offset=24" in shared_emu.text()
-
-
-def test_dsp_travel_trip_arrives_as_block_trip(shared_emu: Emulator) -> None:
-    unstable = DriveConfig(
-        controller="pr",
-        gains={"kp": 2e5, "ki": 1e6},
-        frequency_hz=50.0,
-        amplitude_m=200e-6,
-        normal_force_n=6.0,
-        ramp_s=0.0,
-        travel_limit_m=800e-6,
-    )
-    rig = SerialDspRig(shared_emu.path)
-    rig.connect()
-    try:
-        rig.configure(unstable)
-        rig.start()
-        rig.start_motion()
-        blocks = collect(rig, 5.0)
-        assert blocks and blocks[-1].trip == "travel"
-        assert blocks[-1].trip_values["dsp_trip_mask"] == 1.0
-        assert rig.health().counters["dsp_state"] == 3  # tripped, latched on the DSP
-        rig.stop()  # clears the DSP's latch
-        wait_for(lambda: rig.health().counters["dsp_state"] == 0, timeout=2.0)
-        # a new configure + start works after the trip
-        rig.configure(DAC_CONFIG)
-        rig.start()
-        rig.start_motion()
-        assert sum(b.n for b in collect(rig, 0.3)) >= 2900
-        rig.stop()
-    finally:
-        rig.close()
-    assert re.search(r"^TRIP travel .*driving=False heater=off$", shared_emu.text(), re.M)
 
 
 UNSTABLE = DriveConfig(
@@ -222,25 +198,44 @@ UNSTABLE = DriveConfig(
 )
 
 
-def trip_off_centre(rig: SerialDspRig) -> None:
-    """An unstable PR run trips ``travel``; the coil off, friction holds the plate far off
-    centre. STOP clears the DSP's latch."""
-    rig.configure(UNSTABLE)
-    rig.start()
-    rig.start_motion()
+def travel_trip(rig: SerialDspRig) -> list[SampleBlock]:
+    """An unstable PR run, until it trips ``travel`` (the coil off); its blocks."""
+    drive(rig, UNSTABLE)
     blocks = collect(rig, 5.0)
     assert blocks and blocks[-1].trip == "travel"
+    return blocks
+
+
+def clear_trip(rig: SerialDspRig) -> None:
+    """STOP clears the DSP's latch."""
     rig.stop()
     wait_for(lambda: rig.health().counters["dsp_state"] == 0, timeout=2.0)
+
+
+def test_dsp_travel_trip_arrives_as_block_trip(shared_emu: Emulator) -> None:
+    with connected(shared_emu.path) as rig:
+        blocks = travel_trip(rig)
+        assert blocks[-1].trip_values["dsp_trip_mask"] == 1.0
+        assert rig.health().counters["dsp_state"] == 3  # tripped, latched on the DSP
+        clear_trip(rig)
+        # a new configure + start works after the trip
+        drive(rig, DAC_CONFIG)
+        assert sum(b.n for b in collect(rig, 0.3)) >= 2900
+        rig.stop()
+    assert re.search(r"^TRIP travel .*driving=False heater=off$", shared_emu.text(), re.M)
+
+
+def trip_off_centre(rig: SerialDspRig) -> None:
+    """A travel trip, cleared: friction holds the plate far off centre."""
+    travel_trip(rig)
+    clear_trip(rig)
 
 
 def centred_drive(rig: SerialDspRig, duration_s: float) -> tuple[list[SampleBlock], float]:
     """DAC_CONFIG after a travel trip: its blocks (centring move and drive) and the drive's
     start (rig s, from the DSP)."""
     trip_off_centre(rig)
-    rig.configure(DAC_CONFIG)
-    rig.start()
-    rig.start_motion()
+    drive(rig, DAC_CONFIG)
     blocks = collect(rig, duration_s)
     t_motion = rig.motion_t_s
     rig.stop()
@@ -251,7 +246,7 @@ def centred_drive(rig: SerialDspRig, duration_s: float) -> tuple[list[SampleBloc
 def check_centred_drive(blocks: list[SampleBlock], t_motion: float) -> dict[str, float]:
     """The move came first, ended in the band with the holding force relaxed, and the drive
     started on centre; returns the move's result."""
-    assert all(b.trip is None for b in blocks), [(b.trip, b.trip_values) for b in blocks if b.trip]
+    assert_no_trip(blocks)
     results = [b.centred for b in blocks if b.centred]
     assert len(results) == 1, results
     r = results[0]
@@ -275,16 +270,18 @@ def check_centred_drive(blocks: list[SampleBlock], t_motion: float) -> dict[str,
     return r
 
 
-def test_plate_left_off_centre_is_centred_before_the_drive(shared_emu: Emulator) -> None:
-    emu = shared_emu
-    rig = SerialDspRig(emu.path)
-    rig.connect()
-    try:
+def centring_before_the_drive(url: str, text: Callable[[], str]) -> dict[str, float]:
+    """A travel trip, then a DAC run on the DSP at ``url``: the checks of
+    ``check_centred_drive`` and the DSP's CENTRED line (``text``: its log); the move's result."""
+    with connected(url) as rig:
         blocks, t_motion = centred_drive(rig, 2.4)
-    finally:
-        rig.close()
     r = check_centred_drive(blocks, t_motion)
-    assert re.search(r"^CENTRED .*result=centred", emu.text(), re.M)
+    assert re.search(r"^CENTRED .*result=centred", text(), re.M)
+    return r
+
+
+def test_plate_left_off_centre_is_centred_before_the_drive(shared_emu: Emulator) -> None:
+    r = centring_before_the_drive(shared_emu.path, shared_emu.text)
     print(f"emulator centring: {r}")
 
 
@@ -295,17 +292,11 @@ def test_a_dsp_without_the_centring_capability_drives_as_before(
     CENTRE flag, the DSP sends no CENTRING message and the drive starts at START_MOTION, off
     centre; a CONFIGURE with CENTRE is refused at the flags byte."""
     emu = emulators("--without-centring")
-    rig = SerialDspRig(emu.path)
-    rig.connect()
-    try:
+    with connected(emu.path) as rig:
         trip_off_centre(rig)
-        rig.configure(DAC_CONFIG)
-        rig.start()
-        rig.start_motion()
+        drive(rig, DAC_CONFIG)
         blocks = collect(rig, 0.5)
         rig.stop()
-    finally:
-        rig.close()
     assert not any(b.centring or b.centred for b in blocks)
     last_cycle = column(blocks, "position_m")[-200:]
     assert abs(np.mean(last_cycle)) > 50e-6  # still off centre after 0.5 s: no move ran
@@ -320,9 +311,7 @@ def test_a_dsp_without_the_centring_capability_drives_as_before(
 def stop_during_centring(rig: SerialDspRig) -> SampleBlock:
     """A travel trip, then a DAC run stopped while its centring move runs; the last block."""
     trip_off_centre(rig)
-    rig.configure(DAC_CONFIG)
-    rig.start()
-    rig.start_motion()
+    drive(rig, DAC_CONFIG)
     deadline = time.monotonic() + 5.0
     block: SampleBlock | None = None
     while time.monotonic() < deadline and (block is None or not block.centring):
@@ -334,18 +323,19 @@ def stop_during_centring(rig: SerialDspRig) -> SampleBlock:
     return block
 
 
-def test_stop_during_the_centring_move_switches_the_coil_off(shared_emu: Emulator) -> None:
-    emu = shared_emu
-    rig = SerialDspRig(emu.path)
-    rig.connect()
-    try:
+def check_stop_during_centring(url: str, text: Callable[[], str]) -> None:
+    """``stop_during_centring`` on the DSP at ``url``; its log (``text``) after the move began:
+    STOP switched the coil off and the drive never started."""
+    with connected(url) as rig:
         stop_during_centring(rig)
-    finally:
-        rig.close()
-    text = emu.text()
-    after = text[text.rindex("\nCENTRING ") :]
+    log = text()
+    after = log[log.rindex("\nCENTRING ") :]
     assert re.search(r"^STOP .*from=running driving=False$", after, re.M)
-    assert "START_MOTION" not in after and "CENTRED" not in after  # the drive never started
+    assert "START_MOTION" not in after and "CENTRED" not in after
+
+
+def test_stop_during_the_centring_move_switches_the_coil_off(shared_emu: Emulator) -> None:
+    check_stop_during_centring(shared_emu.path, shared_emu.text)
 
 
 #: a DSP whose watchdog only commands feed, and times out 200 ms after the last: the move
@@ -353,17 +343,17 @@ def test_stop_during_the_centring_move_switches_the_coil_off(shared_emu: Emulato
 DEAF_DSP_ARGS = ("--ignore-heartbeats", "--heartbeat-timeout-ms", "200")
 
 
-def heartbeat_lost_during_centring(rig: SerialDspRig, text: Callable[[], str]) -> None:
-    """A travel trip, then a DAC run whose centring move the heartbeat watchdog ends: the run
-    trips ``heartbeat_lost``, the coil is off and no drive followed (``text``: the DSP's log)."""
-    trip_off_centre(rig)
-    rig.configure(DAC_CONFIG)
-    rig.start()
-    rig.start_motion()
-    blocks = collect(rig, 3.0)
-    assert blocks[-1].trip == "heartbeat_lost"
-    assert not any(b.centred for b in blocks)  # the move never ended
-    assert not rig.health().driving
+def heartbeat_lost_during_centring(url: str, text: Callable[[], str]) -> None:
+    """A travel trip, then a DAC run on the DSP at ``url`` whose centring move the heartbeat
+    watchdog ends: the run trips ``heartbeat_lost``, the coil is off and no drive followed
+    (``text``: the DSP's log)."""
+    with connected(url) as rig:
+        trip_off_centre(rig)
+        drive(rig, DAC_CONFIG)
+        blocks = collect(rig, 3.0)
+        assert blocks[-1].trip == "heartbeat_lost"
+        assert not any(b.centred for b in blocks)  # the move never ended
+        assert not rig.health().driving
     log = text()
     after = log[log.rindex("\nCENTRING ") :]
     assert re.search(r"^HEARTBEAT_LOST .*driving=False", after, re.M)
@@ -374,12 +364,7 @@ def test_heartbeat_loss_during_the_centring_move_trips_with_the_coil_off(
     emulators: Callable[..., Emulator],
 ) -> None:
     emu = emulators(*DEAF_DSP_ARGS)
-    rig = SerialDspRig(emu.path)
-    rig.connect()
-    try:
-        heartbeat_lost_during_centring(rig, emu.text)
-    finally:
-        rig.close()
+    heartbeat_lost_during_centring(emu.path, emu.text)
 
 
 def test_heartbeat_lost_on_the_dsp_trips_the_run(emulators: Callable[..., Emulator]) -> None:
@@ -399,7 +384,7 @@ def test_light_corruption_is_counted_and_the_run_continues(
     emu = emulators("--corrupt-fraction", "1e-5", "--seed", "1")
     blocks, health = run_dac(emu.path, 2.5)
     c = health.counters
-    assert all(b.trip is None for b in blocks), [(b.trip, b.trip_values) for b in blocks if b.trip]
+    assert_no_trip(blocks)
     lost_pages = c["crc_errors"] + c["framing_errors"]
     print(f"1e-5 corruption: {c['crc_errors']} CRC errors, {c['samples_lost']} samples lost")
     assert lost_pages > 0 and c["samples_lost"] > 0 and c["resyncs"] > 0
@@ -415,12 +400,8 @@ def test_reconnects_over_tcp_after_the_dsp_dies_and_never_restarts_the_run(
     emulators: Callable[..., Emulator],
 ) -> None:
     emu = emulators("--url", "socket://127.0.0.1:0", pty=False)
-    rig = SerialDspRig(emu.url)
-    rig.connect()
-    try:
-        rig.configure(DAC_CONFIG)
-        rig.start()
-        rig.start_motion()
+    with connected(emu.url) as rig:
+        drive(rig, DAC_CONFIG)
         collect(rig, 0.5)
         t_kill = time.monotonic()
         emu.kill()
@@ -452,8 +433,6 @@ def test_reconnects_over_tcp_after_the_dsp_dies_and_never_restarts_the_run(
         rig.start_motion()
         assert sum(b.n for b in collect(rig, 0.3)) >= 2900
         rig.stop()
-    finally:
-        rig.close()
 
 
 def test_version_mismatch_and_garbage_are_refused_at_connect(
@@ -496,28 +475,23 @@ def test_version_mismatch_and_garbage_are_refused_at_connect(
 def ws_connect(s: Server) -> Iterator[ClientConnection]:
     """A websocket client as the operator, past its hello."""
     with connect(s.ws_url, additional_headers={"Authorization": f"Bearer {s.operator}"}) as ws:
-        assert recv(ws)["type"] == "hello"
+        assert ws_recv(ws)["type"] == "hello"
         yield ws
-
-
-def recv(ws: ClientConnection, timeout: float = 10.0) -> dict[str, Any]:
-    msg: dict[str, Any] = json.loads(ws.recv(timeout=timeout))
-    return msg
-
-
-def until(
-    ws: ClientConnection, pred: Callable[[dict[str, Any]], bool], timeout: float = 30.0
-) -> dict[str, Any]:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        m = recv(ws, timeout=max(0.05, deadline - time.monotonic()))
-        if pred(m):
-            return m
-    raise AssertionError("message not seen")
 
 
 def is_end(m: dict[str, Any]) -> bool:
     return m["type"] == "state" and m["state"]["state"] in TERMINAL
+
+
+def cycles_until_end(ws: ClientConnection) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """The cycle metrics the websocket sends until the run ends, and the ending message."""
+    cycles: list[dict[str, Any]] = []
+    while True:
+        m = ws_recv(ws)
+        if m["type"] == "cycles":
+            cycles.extend(m["metrics"])
+        if is_end(m):
+            return cycles, m
 
 
 def start_run(s: Server, spec: dict[str, Any]) -> str:
@@ -575,13 +549,7 @@ def test_end_to_end_run_logged_then_dsp_killed_trips_link_lost(
         # (b) a whole DAC run at 50 Hz / 200 um
         with ws_connect(srv) as ws:
             run_id = start_run(srv, {**DAC_SPEC, "duration_s": 3.0})
-            cycles: list[dict[str, Any]] = []
-            while True:
-                m = recv(ws)
-                if m["type"] == "cycles":
-                    cycles.extend(m["metrics"])
-                if is_end(m):
-                    break
+            cycles, m = cycles_until_end(ws)
         assert m["state"]["state"] == "completed", m
         assert m["run"]["elapsed_s"] == pytest.approx(3.0, abs=2e-4)
         late = [c for c in cycles if c["t_s"] >= 1.5]
@@ -602,12 +570,12 @@ def test_end_to_end_run_logged_then_dsp_killed_trips_link_lost(
             run_id = start_run(srv, {**DAC_SPEC, "duration_s": 30.0})
             # the run's clock starts with the drive (the DSP's START_MOTION line)
             start_at, _ = emu.wait_line(lambda s: s.startswith("START_MOTION "), nth=2)
-            until(ws, lambda m: m["type"] == "cycles" and m["metrics"][-1]["t_s"] >= 1.0)
+            ws_until(ws, lambda m: m["type"] == "cycles" and m["metrics"][-1]["t_s"] >= 1.0)
             t_kill = time.monotonic()
             emu.kill()
-            trip = until(ws, lambda m: m["type"] == "trip", timeout=5.0)
+            trip = ws_until(ws, lambda m: m["type"] == "trip", timeout=5.0)
             t_trip = time.monotonic()
-            end = until(ws, is_end, timeout=5.0)
+            end = ws_until(ws, is_end, timeout=5.0)
         delay = t_trip - t_kill
         elapsed = end["run"]["elapsed_s"]
         ran_for = t_kill - start_at
@@ -649,8 +617,8 @@ def test_end_to_end_one_percent_corruption_trips_by_policy(
             start_on_lossy_link(srv, {**DAC_SPEC, "duration_s": 20.0})
             t_start = time.monotonic()
             with contextlib.suppress(AssertionError, TimeoutError):
-                trip = until(ws, lambda m: m["type"] == "trip", timeout=6.0)
-                end = until(ws, is_end, timeout=5.0)
+                trip = ws_until(ws, lambda m: m["type"] == "trip", timeout=6.0)
+                end = ws_until(ws, is_end, timeout=5.0)
                 assert end["state"]["state"] == "tripped"
         # whatever the server did, the coil is off: the driver stopped the DSP
         at, _ = emu.wait_line(lambda s: s.startswith("STOP "), timeout=5.0)
@@ -677,7 +645,7 @@ def test_host_killed_mid_run_the_dsp_stops_driving(
     try:
         with ws_connect(srv) as ws:
             start_run(srv, {**DAC_SPEC, "duration_s": 30.0})
-            until(ws, lambda m: m["type"] == "cycles" and m["metrics"][-1]["t_s"] >= 0.5)
+            ws_until(ws, lambda m: m["type"] == "cycles" and m["metrics"][-1]["t_s"] >= 0.5)
         t_kill = time.monotonic()
         os.kill(srv.proc.pid, signal.SIGKILL)
         srv.proc.wait(10)
@@ -765,13 +733,9 @@ def test_heated_run_over_the_emulator_equals_the_simulated_rig(
     same verdict on the bath (60 ± 2 °C from motion start), the film channel on both."""
     emu = emulators("--fluid", "reference-high", "--sim-seed", "3", "--speed", "max",
                     "--normal-force-n", str(BATH_CONFIG.normal_force_n))  # fmt: skip
-    rig = SerialDspRig(emu.path, decimation=50)
-    rig.connect()
-    try:
+    with connected(emu.path, decimation=50) as rig:
         blocks, t_motion = heat_then_drive(rig, settle_s=20.0, motion_s=10.0)
         t0 = blocks[0].columns["t_s"][0] if blocks[0].n else blocks[0].slow["t_s"][0] - 0.1
-    finally:
-        rig.close()
     sim = SimulatedRig(speed=None)
     sim.connect()
     try:
@@ -808,12 +772,8 @@ def test_over_temperature_on_the_emulator_trips_with_coil_and_heater_off(
     emulators: Callable[..., Emulator],
 ) -> None:
     emu = emulators("--thermal-fault", "heater-stuck-on", "--speed", "max")
-    rig = SerialDspRig(emu.path, decimation=100)
-    rig.connect()
-    try:
-        rig.configure(BATH_CONFIG.model_copy(update={"simulation": None}))
-        rig.start()
-        rig.start_motion()
+    with connected(emu.path, decimation=100) as rig:
+        drive(rig, BATH_CONFIG.model_copy(update={"simulation": None}))
         blocks: list[SampleBlock] = []
         deadline = time.monotonic() + 90.0
         while time.monotonic() < deadline and not (blocks and blocks[-1].trip):
@@ -821,8 +781,6 @@ def test_over_temperature_on_the_emulator_trips_with_coil_and_heater_off(
             if b is not None:
                 blocks.append(b)
         health = rig.health()
-    finally:
-        rig.close()
     assert blocks and blocks[-1].trip == "over_temperature", blocks[-1].trip if blocks else None
     temps = slow_series(blocks)["fluid_temperature_c"]
     print(f"stuck-on heater: tripped at {temps[-1]:.3f} °C, max {temps.max():.3f} °C")
