@@ -33,7 +33,6 @@ from server.controllers.gains import ControllerKind
 from server.devices.dsp import protocol as P
 from server.devices.dsp.emulator_io import HostDecoder
 from server.devices.dsp.serial_rig import SerialDspRig
-from server.devices.rig import DriveConfig
 from server.devices.sim.centring import (
     Centring,
     apply_reference,
@@ -45,6 +44,7 @@ from server.devices.sim.kernel import OUT_XM, quantise
 from server.devices.sim.simulator import Simulation
 from tests.conftest import Emulator, Server, start_server, wait_for, ws_until
 from tests.test_serial_dsp import (
+    DAC_CONFIG,
     DAC_SPEC,
     DEAF_DSP_ARGS,
     centring_before_the_drive,
@@ -656,16 +656,7 @@ def test_bus_overvoltage_trips_the_run_at_once(build: Path) -> None:
     rig = SerialDspRig(fw.path)
     try:
         rig.connect()
-        rig.configure(
-            DriveConfig(
-                controller="dac",
-                frequency_hz=50.0,
-                amplitude_m=200e-6,
-                normal_force_n=6.0,
-                ramp_s=0.3,
-                travel_limit_m=1e-3,
-            )
-        )
+        rig.configure(DAC_CONFIG)  # any drive: the first tick trips
         rig.start()
         trip = None
         deadline = time.monotonic() + 5.0
