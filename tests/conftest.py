@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import secrets
 import signal
 import socket
 import subprocess
@@ -56,6 +58,31 @@ SHORT_ISO_RUN: dict[str, Any] = {
     "duration_s": 2,
     "ramp_s": 0.2,
 }
+
+
+#: The PostgreSQL test cluster (scripts/test sets it); without it the PostgreSQL tests skip.
+POSTGRES_URL = os.environ.get("HFRR_TEST_POSTGRES_URL")
+
+
+@contextlib.contextmanager
+def postgres_database(prefix: str) -> Iterator[str]:
+    """A new, empty database on the test cluster (its URL), dropped afterwards; skips the test
+    when no cluster is set."""
+    if not POSTGRES_URL:
+        pytest.skip("HFRR_TEST_POSTGRES_URL is not set (scripts/test sets it)")
+    pytest.importorskip("psycopg")
+    import sqlalchemy as sa
+
+    name = f"{prefix}_{secrets.token_hex(4)}"
+    admin = sa.create_engine(POSTGRES_URL, isolation_level="AUTOCOMMIT")
+    with admin.connect() as c:
+        c.exec_driver_sql(f'CREATE DATABASE "{name}"')
+    try:
+        yield sa.make_url(POSTGRES_URL).set(database=name).render_as_string(hide_password=False)
+    finally:
+        with admin.connect() as c:
+            c.exec_driver_sql(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+        admin.dispose()
 
 
 def free_port() -> int:

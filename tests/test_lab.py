@@ -5,8 +5,6 @@ the PostgreSQL test cluster when HFRR_TEST_POSTGRES_URL is set."""
 
 from __future__ import annotations
 
-import os
-import secrets
 import signal
 import time
 from collections.abc import Iterator
@@ -14,11 +12,9 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-import sqlalchemy as sa
 
-from tests.conftest import Server, start_server, wait_for
+from tests.conftest import Server, postgres_database, start_server, wait_for
 
-ADMIN_URL = os.environ.get("HFRR_TEST_POSTGRES_URL")
 SHORT = {"controller": "dac", "frequency_hz": 50, "amplitude_um": 200, "ramp_s": 0.1}
 
 
@@ -27,16 +23,8 @@ def db_url(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
     if request.param == "sqlite":
         yield f"sqlite:///{tmp_path / 'lab.db'}"
         return
-    if not ADMIN_URL:
-        pytest.skip("HFRR_TEST_POSTGRES_URL is not set (scripts/test sets it)")
-    name = f"hfrr_lab_{secrets.token_hex(4)}"
-    admin = sa.create_engine(ADMIN_URL, isolation_level="AUTOCOMMIT")
-    with admin.connect() as c:
-        c.exec_driver_sql(f"CREATE DATABASE {name}")
-    yield ADMIN_URL.rsplit("/", 1)[0] + "/" + name
-    with admin.connect() as c:
-        c.exec_driver_sql(f"DROP DATABASE IF EXISTS {name} WITH (FORCE)")
-    admin.dispose()
+    with postgres_database("hfrr_lab") as url:
+        yield url
 
 
 def lab_rig(c: Any, rig_id: str) -> dict[str, Any] | None:

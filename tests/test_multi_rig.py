@@ -2,36 +2,25 @@
 
 from __future__ import annotations
 
-import os
-import secrets
 import threading
 import time
 from collections.abc import Iterator
 from typing import Any
 
 import pytest
-import sqlalchemy as sa
 
-from tests.conftest import Server, start_server, wait_for
+from tests.conftest import POSTGRES_URL, Server, postgres_database, start_server, wait_for
 
-ADMIN_URL = os.environ.get("HFRR_TEST_POSTGRES_URL")
 pytestmark = pytest.mark.skipif(
-    not ADMIN_URL, reason="HFRR_TEST_POSTGRES_URL is not set (scripts/test sets it)"
+    not POSTGRES_URL, reason="HFRR_TEST_POSTGRES_URL is not set (scripts/test sets it)"
 )
 
 
 @pytest.fixture
 def pg_url() -> Iterator[str]:
     """A fresh database on the test cluster, dropped afterwards."""
-    assert ADMIN_URL
-    name = f"hfrr_multi_{secrets.token_hex(4)}"
-    admin = sa.create_engine(ADMIN_URL, isolation_level="AUTOCOMMIT")
-    with admin.connect() as c:
-        c.exec_driver_sql(f"CREATE DATABASE {name}")
-    yield ADMIN_URL.rsplit("/", 1)[0] + "/" + name
-    with admin.connect() as c:
-        c.exec_driver_sql(f"DROP DATABASE IF EXISTS {name} WITH (FORCE)")
-    admin.dispose()
+    with postgres_database("hfrr_multi") as url:
+        yield url
 
 
 def run_many(s: Server, n: int, out: list[str], errors: list[str]) -> None:

@@ -7,7 +7,6 @@ import io
 import json
 import math
 import os
-import secrets
 import threading
 import time
 from collections.abc import Iterator
@@ -17,7 +16,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import pytest
-from sqlalchemy import create_engine, inspect, make_url, text
+from sqlalchemy import create_engine, inspect, text
 
 from server.devices.sim.simulated_rig import SimulatedRig
 from server.model.events import ControlAction, StateChange
@@ -43,10 +42,7 @@ from server.storage.recorder import (
     expected_bytes,
     recover_interrupted,
 )
-from tests.conftest import wait_for
-
-#: Set by scripts/test (a throwaway PostgreSQL cluster); the database tests also run there.
-PG_URL = os.environ.get("HFRR_TEST_POSTGRES_URL")
+from tests.conftest import postgres_database, wait_for
 
 
 @pytest.fixture(params=["sqlite", "postgresql"])
@@ -56,19 +52,8 @@ def db_url(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
         (tmp_path / "data").mkdir(exist_ok=True)
         yield default_url(tmp_path / "data")
         return
-    if not PG_URL:
-        pytest.skip("HFRR_TEST_POSTGRES_URL is not set (scripts/test sets it)")
-    pytest.importorskip("psycopg")
-    name = f"hfrr_test_{secrets.token_hex(4)}"
-    admin = create_engine(PG_URL, isolation_level="AUTOCOMMIT")
-    with admin.connect() as conn:
-        conn.exec_driver_sql(f'CREATE DATABASE "{name}"')
-    try:
-        yield make_url(PG_URL).set(database=name).render_as_string(hide_password=False)
-    finally:
-        with admin.connect() as conn:
-            conn.exec_driver_sql(f'DROP DATABASE "{name}" WITH (FORCE)')
-        admin.dispose()
+    with postgres_database("hfrr_test") as url:
+        yield url
 
 
 COLS = [RawColumn("t_s", "<f8", "s"), RawColumn("x_m", "<f4", "m"), RawColumn("u_v", "<f4", "V")]
