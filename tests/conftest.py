@@ -59,6 +59,17 @@ SHORT_ISO_RUN: dict[str, Any] = {
     "ramp_s": 0.2,
 }
 
+#: An unstable PR loop (REST spec): it trips ``travel`` at 800 µm well before the 30 s end,
+#: and friction then holds the plate far off centre.
+UNSTABLE_PR_RUN: dict[str, Any] = {
+    "controller": "pr",
+    "gains": {"kp": 2e5, "ki": 1e6},
+    "frequency_hz": 50,
+    "amplitude_um": 200,
+    "ramp_s": 0,
+    "duration_s": 30,
+    "limits": {"travel_limit_um": 800},
+}
 
 #: The PostgreSQL test cluster (scripts/test sets it); without it the PostgreSQL tests skip.
 POSTGRES_URL = os.environ.get("HFRR_TEST_POSTGRES_URL")

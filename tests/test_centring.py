@@ -24,7 +24,7 @@ from server.devices.sim.centring import (
 from server.devices.sim.plant import X_Z
 from server.devices.sim.simulator import Simulation
 from server.params import PlantParams
-from tests.conftest import Emulator, Server, start_server, wait_for
+from tests.conftest import UNSTABLE_PR_RUN, Emulator, Server, start_server, wait_for
 
 DAC_50_200 = {"controller": "dac", "frequency_hz": 50, "amplitude_um": 200, "ramp_s": 0.3}
 TERMINAL = {"completed", "stopped", "aborted", "tripped", "failed"}
@@ -56,21 +56,9 @@ def run_to_end(s: Server, spec: dict[str, Any]) -> dict[str, Any]:
     return run
 
 
-#: an unstable PR run: trips ``travel`` at 800 µm, and friction holds the plate off centre
-UNSTABLE = {
-    "controller": "pr",
-    "gains": {"kp": 2e5, "ki": 1e6},
-    "frequency_hz": 50,
-    "amplitude_um": 200,
-    "ramp_s": 0,
-    "duration_s": 30,
-    "limits": {"travel_limit_um": 800},
-}
-
-
 def trip_off_centre(s: Server, **over: Any) -> None:
     """A travel trip (acknowledged): the plate rests far off centre."""
-    tripped = run_to_end(s, {**UNSTABLE, **over})
+    tripped = run_to_end(s, {**UNSTABLE_PR_RUN, **over})
     trips = [e for e in tripped["events"] if e["type"] == "trip"]
     assert trips and trips[0]["reason"] == "travel", tripped["events"]
     with s.op() as c:

@@ -42,7 +42,7 @@ from server.devices.sim.centring import (
 )
 from server.devices.sim.kernel import OUT_XM, quantise
 from server.devices.sim.simulator import Simulation
-from tests.conftest import Emulator, Server, start_server, wait_for, ws_until
+from tests.conftest import UNSTABLE_PR_RUN, Emulator, Server, start_server, wait_for, ws_until
 from tests.test_serial_dsp import (
     DAC_CONFIG,
     DAC_SPEC,
@@ -607,13 +607,8 @@ def test_server_runs_dac_on_the_firmware_and_stops_aborts_and_trips(
             assert line.endswith("driving=False")
 
         # an unstable PR loop: the DSP's travel interlock switches the coil off
-        spec = {
-            "controller": "pr", "gains": {"kp": 2e5, "ki": 1e6}, "frequency_hz": 50,
-            "amplitude_um": 200, "ramp_s": 0.0, "duration_s": 10.0,
-            "limits": {"travel_limit_um": 800},
-        }  # fmt: skip
         with ws_connect(srv) as ws:
-            post(srv, "/api/rig/start", spec)
+            post(srv, "/api/rig/start", {**UNSTABLE_PR_RUN, "duration_s": 10.0})
             trip = ws_until(ws, lambda m: m["type"] == "trip", timeout=10.0)
             end = ws_until(ws, is_end, timeout=10.0)
         assert trip["reason"] == "travel" and end["state"]["state"] == "tripped"

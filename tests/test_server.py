@@ -15,7 +15,7 @@ import pytest
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import ClientConnection, connect
 
-from tests.conftest import Server, start_server, wait_for, ws_recv, ws_until
+from tests.conftest import UNSTABLE_PR_RUN, Server, start_server, wait_for, ws_recv, ws_until
 
 DAC_50_200 = {"controller": "dac", "frequency_hz": 50, "amplitude_um": 200, "ramp_s": 0.3}
 
@@ -112,18 +112,9 @@ def test_stop_ends_as_stopped_and_is_idempotent(srv: Server) -> None:
 
 def test_unstable_pr_trips_on_travel_before_5_percent_over(srv: Server) -> None:
     idle(srv)
-    spec = {
-        "controller": "pr",
-        "gains": {"kp": 2e5, "ki": 1e6},
-        "frequency_hz": 50,
-        "amplitude_um": 200,
-        "ramp_s": 0,
-        "duration_s": 30,
-        "limits": {"travel_limit_um": 800},
-    }
     with ws_connect(srv) as ws:
         ws_recv(ws)
-        start(srv, spec)
+        start(srv, UNSTABLE_PR_RUN)
         trip = ws_until(ws, lambda m: m["type"] == "trip")
         state = end_state(ws)
     assert trip["reason"] == "travel"
