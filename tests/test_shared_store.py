@@ -155,18 +155,13 @@ def test_recorder_copies_a_run_and_retention_and_delete_follow(tmp_path: Path) -
     from server.storage.recorder import StorageRecorder
     from server.storage.retention import RetentionPolicy, RetentionTask
     from tests.test_retention import _age
-    from tests.test_storage import _run, _service
+    from tests.test_storage import _recorded_run
 
     share = tmp_path / "share"
     share.mkdir()
     rec = StorageRecorder(tmp_path / "d", rig_id="sim-1", shared_dir=share)
     try:
-        svc = _service(rec)
-        try:
-            run_id = _run(svc, duration_s=1.0)
-        finally:
-            svc.shutdown()
-        rec.flush()
+        run_id = _recorded_run(rec, duration_s=1.0)
         assert isinstance(rec.replica, Replicator) and rec.replica.wait(30)
         local = rec.data_dir / "runs"
         copies = replica_root(share, "sim-1") / "runs"
@@ -201,17 +196,12 @@ def test_recovery_takes_only_its_own_rigs_runs(tmp_path: Path) -> None:
 
     from server.storage import schema
     from server.storage.recorder import StorageRecorder
-    from tests.test_storage import _run, _service
+    from tests.test_storage import _recorded_run
 
     url = f"sqlite:///{tmp_path / 'lab.db'}"
     b = StorageRecorder(tmp_path / "b", url, rig_id="rig-b")
     try:
-        svc = _service(b)
-        try:
-            run_id = _run(svc, duration_s=0.5)
-        finally:
-            svc.shutdown()
-        b.flush()
+        run_id = _recorded_run(b, duration_s=0.5)
         with b.db.engine.begin() as conn:  # as if rig-b were still recording it
             b.db.update_run(conn, run_id, {"state": "running"})
             seconds = schema.cycle_seconds
