@@ -11,7 +11,6 @@ transition (it watches the state machine's transition counter). Readers — any 
 from __future__ import annotations
 
 import logging
-import threading
 import time
 from collections.abc import Callable
 from typing import Any
@@ -21,6 +20,7 @@ from sqlalchemy import Engine, insert, select, update
 
 from server.model.events import StateChange
 from server.model.states import RunState
+from server.periodic import Periodic
 from server.runs.manager import RigService
 from server.storage import schema
 
@@ -162,26 +162,23 @@ class LabPublisher:
         self.start_warnings: list[str] = []
         self.published = 0
         self.errors = 0
-        self._quit = threading.Event()
-        self._thread = threading.Thread(target=self._loop, name="hfrr-lab-status", daemon=True)
+        self._last_seq = -1
+        self._last_at = 0.0
+        self._periodic = Periodic("hfrr-lab-status", self._step, poll_s)
 
     def start(self) -> None:
-        self._thread.start()
+        self._periodic.start()
 
     def stop(self, timeout_s: float = 5.0) -> None:
-        self._quit.set()
-        self._thread.join(timeout_s)
+        self._periodic.stop(timeout_s)
 
-    def _loop(self) -> None:
-        last_seq = -1
-        last_at = 0.0
-        while not self._quit.is_set():
-            seq = self.service.machine.last.seq if self.service.machine.last else 0
-            now = time.monotonic()
-            if seq != last_seq or now - last_at >= self.every_s:
-                self._publish(changed=seq != last_seq and last_seq >= 0)
-                last_seq, last_at = seq, now
-            self._quit.wait(self.poll_s)
+    def _step(self) -> None:
+        """Publish on a state change, else every ``every_s``."""
+        seq = self.service.machine.last.seq if self.service.machine.last else 0
+        now = time.monotonic()
+        if seq != self._last_seq or now - self._last_at >= self.every_s:
+            self._publish(changed=seq != self._last_seq and self._last_seq >= 0)
+            self._last_seq, self._last_at = seq, now
 
     def _publish(self, *, changed: bool) -> None:
         try:

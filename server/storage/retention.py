@@ -21,7 +21,6 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -32,6 +31,7 @@ import numpy as np
 from sqlalchemy import select
 
 from server.model.states import ACTIVE
+from server.periodic import Periodic
 from server.storage import schema
 from server.storage.db import RunDatabase
 from server.storage.rawfile import RawReader, RawWriter
@@ -120,30 +120,25 @@ class RetentionTask:
     ) -> None:
         self.db, self.data_dir, self.policy, self.rig_id = db, data_dir, policy, rig_id
         self.is_recording, self.swap, self.clock = is_recording, swap, clock
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._loop, name="hfrr-retention", daemon=True)
+        self._periodic = Periodic("hfrr-retention", self._step, policy.interval_s)
 
     def start(self) -> None:
-        self._thread.start()
+        self._periodic.start()
 
     def stop(self, timeout_s: float = 30.0) -> None:
-        self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout_s)
+        self._periodic.stop(timeout_s)
 
-    def _loop(self) -> None:
-        while not self._stop.is_set():
-            try:
-                self.run_once()
-            except Exception:
-                log.exception("raw retention failed")
-            self._stop.wait(self.policy.interval_s)
+    def _step(self) -> None:
+        try:
+            self.run_once()
+        except Exception:
+            log.exception("raw retention failed")
 
     def run_once(self) -> list[str]:
         """Apply the policy to every due run now; returns the run ids retained."""
         done = []
         for row in due_runs(self.db, self.policy, self.clock(), self.rig_id):
-            if self._stop.is_set():
+            if self._periodic.stopping.is_set():
                 break
             if self.is_recording(row.id):
                 continue
