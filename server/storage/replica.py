@@ -34,6 +34,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
+from server.storage.rawfile import _fsync_dir
+
 log = logging.getLogger("hfrr.storage")
 
 #: Bytes copied per read/write call.
@@ -308,14 +310,6 @@ def _copy_range(fd_in: int, fd_out: int, start: int, end: int) -> None:
             n = os.write(fd_out, view)
             view = view[n:]
         pos += len(piece)
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 class NoReplica:
