@@ -26,7 +26,7 @@ export function maxAmplitudeFor(travel) {
   return a;
 }
 
-import { el, labelOf, num, unitOf } from "./format.js";
+import { el, labelOf, markField, num, unitOf } from "./format.js";
 
 /** Rules across fields that the schema cannot express (the server's model validator). */
 const CROSS_RULES = [
@@ -270,7 +270,7 @@ export class SpecForm {
       give = el("input", { type: "checkbox", id: `f-${f.path.replace(/\./g, "-")}-give`, class: "give" });
       this.optional.set(f.path, give);
       give.addEventListener("change", () => {
-        for (const entry of this.fields.values()) if (entry.group === f.path) this.mark(entry, "");
+        for (const entry of this.fields.values()) if (entry.group === f.path) markField(entry, "");
         grid.classList.toggle("off", !give.checked);
         this.onChange(f.path);
       });
@@ -369,7 +369,7 @@ export class SpecForm {
   /** Parse and check one field: {ok, value, message}; shows or clears its message. */
   check(entry) {
     if (!this.given(entry)) {
-      this.mark(entry, "");
+      markField(entry, "");
       return { ok: true, value: null };
     }
     let res = this.parse(entry);
@@ -377,14 +377,8 @@ export class SpecForm {
       const message = this.travelRule(entry.f.path);
       if (message) res = { ok: false, message };
     }
-    this.mark(entry, res.ok ? "" : res.message);
+    markField(entry, res.ok ? "" : res.message);
     return res;
-  }
-
-  mark(entry, message) {
-    entry.error.textContent = message;
-    entry.input.setAttribute("aria-invalid", message ? "true" : "false");
-    entry.row.classList.toggle("invalid", Boolean(message));
   }
 
   parse({ f, input }) {
@@ -432,7 +426,7 @@ export class SpecForm {
     const bad = [];
     for (const entry of this.fields.values()) {
       if (!this.given(entry)) {
-        this.mark(entry, "");
+        markField(entry, "");
         continue;
       }
       const res = this.check(entry);
@@ -448,7 +442,7 @@ export class SpecForm {
         const hit = rule(spec);
         if (hit && this.fields.has(hit.path)) {
           const entry = this.fields.get(hit.path);
-          this.mark(entry, hit.message);
+          markField(entry, hit.message);
           bad.push(entry);
         }
       }
@@ -505,7 +499,7 @@ export class SpecForm {
       if (travel) msg = travel; // said on the amplitude, the field the operator types
       const named = travel ? this.fields.get(AMPLITUDE) : this.fields.get(loc) || [...this.fields.values()].find((e) => msg.startsWith(e.f.path));
       if (named) {
-        this.mark(named, msg);
+        markField(named, msg);
         this.reveal(named);
       } else {
         loose.push(loc ? `${loc}: ${msg}` : msg);

@@ -84,6 +84,13 @@ export function valuesText(values) {
     .join(", ");
 }
 
+/** Show a form field's inline message ("" clears it): an entry is {row, input, error}. */
+export function markField(entry, message) {
+  entry.error.textContent = message;
+  entry.input.setAttribute("aria-invalid", message ? "true" : "false");
+  entry.row.classList.toggle("invalid", Boolean(message));
+}
+
 /** Make an element: el("td", {class: "x", text: "hi"}, child, …). */
 export function el(tag, attrs = {}, ...children) {
   const node = document.createElement(tag);

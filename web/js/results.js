@@ -13,7 +13,7 @@
 // resultCell() / conformanceCell() are the compact forms for the history table.
 
 import { api, fieldErrors } from "./api.js";
-import { el, num, plainText, words } from "./format.js";
+import { el, markField, num, plainText, words } from "./format.js";
 
 const FIELDS = [
   { name: "scar_x_um", label: "Scar x (across the stroke)", unit: "µm", xmin: 0, xmax: 2000, required: true },
@@ -204,7 +204,7 @@ class ResultForm {
     for (const name of AIR_FIELDS) {
       const entry = this.entries.get(name);
       entry.row.hidden = entry.f.mode !== mode;
-      if (entry.row.hidden) this.mark(entry, "");
+      if (entry.row.hidden) markField(entry, "");
     }
   }
 
@@ -215,14 +215,8 @@ class ResultForm {
 
   check(entry) {
     const res = parseField(entry.f, entry.input, this.required(entry.f));
-    this.mark(entry, res.ok ? "" : res.message);
+    markField(entry, res.ok ? "" : res.message);
     return res;
-  }
-
-  mark(entry, message) {
-    entry.error.textContent = message;
-    entry.input.setAttribute("aria-invalid", message ? "true" : "false");
-    entry.row.classList.toggle("invalid", Boolean(message));
   }
 
   /** The ScarInput, or null (fields marked) when a field is wrong. */
@@ -278,7 +272,7 @@ class ResultForm {
       let entry = this.entries.get(path);
       if (!entry && /air.temperature/i.test(msg)) entry = [...this.entries.values()].find((e) => e.f.mode && !e.row.hidden);
       if (entry) {
-        this.mark(entry, msg);
+        markField(entry, msg);
         entry.input.focus();
       } else {
         loose.push(path ? `${path}: ${msg}` : msg);
