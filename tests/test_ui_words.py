@@ -23,7 +23,7 @@ from tests import test_ui
 from tests.conftest import Server, start_server, wait_for
 from tests.test_operator_api import users
 from tests.test_ui import DAC, UNSTABLE_PR, Dash, idle, rig_state
-from tests.test_ui_queue import reset_queue, wait_waiting_ids, waiting
+from tests.test_ui_queue import open_run_view, reset_queue, wait_waiting_ids, waiting
 
 browser = test_ui.browser
 open_dash = test_ui.open_dash
@@ -254,11 +254,7 @@ def test_the_run_view_says_words_not_codes(srv: Server, open_dash: Callable[...,
         assert c.get(f"/api/runs/{run_id}").json()["outcome"] == "tripped"
     d.page.wait_for_selector("#trip-banner", state="visible")
     assert d.text("#trip-reason").startswith("Travel limit: ")
-    d.page.click("[data-tab=history]")
-    row = f"#history-table tr[data-run-id='{run_id}']"
-    d.page.wait_for_selector(row)
-    d.page.click(f"{row} .view-run")
-    d.wait("id => document.getElementById('run-view').dataset.runId === id", run_id)
+    open_run_view(d, run_id)
     d.page.wait_for_selector("#conformance-display, #conformance-none")
     d.page.eval_on_selector("#run-view details", "n => n.open = true")
     for sel in ("#trip-banner", "#run-view-summary", "#run-view-results", "#run-view-events"):
