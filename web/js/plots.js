@@ -489,17 +489,18 @@ export class LivePlots {
     );
   }
 
+  /** The rows a plot shows: of `live` (its last `window` s), or of `whole` for the whole run;
+   *  the buffer, [from, to) and the stride that keeps DISPLAY_POINTS. */
+  windowRows(live, whole) {
+    const buf = this.window === "all" ? whole : live;
+    const to = buf.length;
+    const from =
+      this.window === "all" || !to ? 0 : buf.lowerBound("t_s", buf.last("t_s") - Number(this.window));
+    return { buf, from, to, step: Math.max(1, Math.ceil((to - from) / DISPLAY_POINTS)) };
+  }
+
   drawTrends() {
-    let buf = this.cycles;
-    let from = 0;
-    let to = buf.length;
-    if (this.window === "all") {
-      buf = this.overview;
-      to = buf.length;
-    } else if (buf.length) {
-      from = buf.lowerBound("t_s", buf.last("t_s") - Number(this.window));
-    }
-    const step = Math.max(1, Math.ceil((to - from) / DISPLAY_POINTS));
+    const { buf, from, to, step } = this.windowRows(this.cycles, this.overview);
     const out = this.cOut.out;
     const n = this.cOut.fill(buf, from, to, step, CYCLE_COLS, null);
     for (let k = 0; k < n; k += 1) {
@@ -535,16 +536,7 @@ export class LivePlots {
   }
 
   drawBath() {
-    let buf = this.slow;
-    let from = 0;
-    let to = buf.length;
-    if (this.window === "all") {
-      buf = this.slowAll;
-      to = buf.length;
-    } else if (buf.length) {
-      from = buf.lowerBound("t_s", buf.last("t_s") - Number(this.window));
-    }
-    const step = Math.max(1, Math.ceil((to - from) / DISPLAY_POINTS));
+    const { buf, from, to, step } = this.windowRows(this.slow, this.slowAll);
     const n = this.bOut.fill(buf, from, to, step, SLOW_COLS, null);
     const out = this.bOut.out;
     const sp = this.setpoint;
