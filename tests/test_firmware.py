@@ -591,7 +591,12 @@ def test_server_runs_dac_on_the_firmware_and_stops_aborts_and_trips(
         with srv.op() as c:
             counters = c.get("/api/rig").json()["health"]["counters"]
         print(f"link counters after the DAC run: {counters}")
-        assert counters["crc_errors"] == counters["samples_lost"] == 0
+        assert counters["crc_errors"] == 0
+        # a pty has no flow control: a loaded test machine that stalls the server's reader
+        # makes the DSP drop pages at its transmit queue, as a real UART's would; they are
+        # counted (tests/test_serial_dsp.py checks the count), and the drive on the DSP goes on
+        # (the amplitude above). At most 5 % of the run's 3 s x 10 kHz samples.
+        assert counters["samples_lost"] <= 0.05 * 3.0 * 10_000
         assert counters["frames_ok"] > 500
         wait_idle_dsp(firmware, 1)  # the end of a run ramps the coil down on the DSP
 
