@@ -6,7 +6,8 @@ simulated time) is recorded once; its samples are then fed to a fresh analyzer i
 wall time of ``feed`` alone is measured. The best of ``--repeats`` counts.
 
 Run: ``.venv/bin/python bench/cycle_metrics.py``. Figures on a shared machine are noisy.
-The last line is ``cycles_per_s=<number>`` (at the largest block size).
+The last line is ``cycles_per_s=<number> cycles_per_s_small=<number>`` (blocks of 0.5 s, and
+of 0.02 s).
 """
 
 from __future__ import annotations
@@ -56,14 +57,14 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args()
     cols = record(args.frequency, args.duration)
-    rate = 0.0
+    rates = []
     for block_s in (0.02, 0.5):
         block_n = round(block_s / CONTROL_PERIOD_S)
         best = min(feed_time(cols, args.frequency, block_n)[0] for _ in range(args.repeats))
         _, cycles = feed_time(cols, args.frequency, block_n)
-        rate = cycles / best
-        print(f"blocks of {block_s:g} s: {cycles} cycles in {best * 1e3:.2f} ms, {rate:.0f}/s")
-    print(f"cycles_per_s={rate:.0f}")
+        rates.append(cycles / best)
+        print(f"blocks of {block_s:g} s: {cycles} cycles in {best * 1e3:.2f} ms, {rates[-1]:.0f}/s")
+    print(f"cycles_per_s={rates[1]:.0f} cycles_per_s_small={rates[0]:.0f}")
 
 
 if __name__ == "__main__":
