@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass
 from typing import Annotated, Any
 
@@ -62,3 +63,18 @@ CYCLE_FIELDS = (
     "film_pct",
     "fluid_temperature_c",
 )
+
+_ALL_FIELDS = ("index", *CYCLE_FIELDS)
+
+
+def cycle_metrics_from_rows(rows: Iterable[Sequence[Any]]) -> list[CycleMetrics]:
+    """CycleMetrics from value rows in field order (index first), without the frozen
+    dataclass's per-field ``object.__setattr__`` calls (half the cost per row; 225,000
+    rows per ISO run): the instance dict is set in one step."""
+    new, setattr_ = object.__new__, object.__setattr__
+    out = []
+    for row in rows:
+        m = new(CycleMetrics)
+        setattr_(m, "__dict__", dict(zip(_ALL_FIELDS, row, strict=True)))
+        out.append(m)
+    return out

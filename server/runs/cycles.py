@@ -18,7 +18,7 @@ import numpy as np
 
 from server.devices.rig import FILM_THRESHOLD_V, SampleBlock
 from server.metrics import N_HARMONICS, harmonic_basis
-from server.model.cycles import CycleMetrics
+from server.model.cycles import CycleMetrics, cycle_metrics_from_rows
 from server.runs import cycle_kernel as ck
 
 #: Buffer rows (server.runs.cycle_kernel.ROW_*) by column name.
@@ -151,8 +151,8 @@ class CycleAnalyzer:
         else:
             temps = [math.nan] * len(used)
         first, t0 = self.index, self.t0
-        return [
-            CycleMetrics(
+        return cycle_metrics_from_rows(
+            (
                 first + i,
                 round(r[ck.C_END] - t0, 9),
                 r[ck.C_AMP] * 1e6,
@@ -167,4 +167,4 @@ class CycleAnalyzer:
                 temp,
             )
             for (i, r), temp in zip(used, temps, strict=True)
-        ]
+        )

@@ -45,7 +45,7 @@ from server.model.values import Values
 from server.runs.bath import BathMonitor
 from server.runs.cycles import CycleAnalyzer
 from server.runs.interlocks import Interlocks, Trip, link_timeout
-from server.runs.pages import contact_column, latest_slow, page_slow
+from server.runs.pages import contact_column, latest_slow, page_slow, strided
 from server.runs.state import StateMachine, Transition
 from server.spec import Checklist, TestSpec
 
@@ -538,16 +538,15 @@ class RigService:
     def _flush_page(self) -> None:
         if not self._page:
             return
-        cols = {
-            k: np.concatenate([b.columns[k] for b in self._page])
-            for k in ("t_s", "position_m", "voltage_v", "friction_n", "amplitude_m", "target_m")
-        }
         times = self._page_times
         blocks, self._page = self._page, []
         self._page_times = []
-        n = cols["t_s"].size
+        n = sum(b.n for b in blocks)
         stride = max(1, math.ceil(n / self.page_points))
-        sl = slice(None, None, stride)
+        cols = {
+            k: strided(blocks, k, stride)
+            for k in ("t_s", "position_m", "voltage_v", "friction_n", "amplitude_m", "target_m")
+        }
         run = self.run
         slow = page_slow(blocks)
         if slow is not None:
@@ -559,17 +558,17 @@ class RigService:
             produced_at=times[-1] if times else 0.0,
             oldest_at=times[0] if times else 0.0,
             columns={
-                "t_s": _round(cols["t_s"][sl], 6),
-                "position_um": _round(cols["position_m"][sl] * 1e6, 4),
-                "voltage_v": _round(cols["voltage_v"][sl], 4),
-                "friction_n": _round(cols["friction_n"][sl], 5),
-                "amplitude_um": _round(cols["amplitude_m"][sl] * 1e6, 4),
-                "target_um": _round(cols["target_m"][sl] * 1e6, 4),
+                "t_s": _round(cols["t_s"], 6),
+                "position_um": _round(cols["position_m"] * 1e6, 4),
+                "voltage_v": _round(cols["voltage_v"], 4),
+                "friction_n": _round(cols["friction_n"], 5),
+                "amplitude_um": _round(cols["amplitude_m"] * 1e6, 4),
+                "target_um": _round(cols["target_m"] * 1e6, 4),
             },
             slow=slow,
             t_motion_s=run.t_start_s if moving and run is not None else None,
         )
-        cp = contact_column(blocks, sl)
+        cp = contact_column(strided(blocks, "contact_potential_v", stride))
         if cp is not None:
             page.columns["contact_potential_v"] = cp
         self.publish(page)

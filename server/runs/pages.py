@@ -44,10 +44,19 @@ def latest_slow(slow: dict[str, list[float | None]] | None) -> dict[str, float |
     return {name: values[-1] for name, values in slow.items()}
 
 
-def contact_column(blocks: list[SampleBlock], sl: slice) -> list[float] | None:
-    """The page's ``contact_potential_v`` (V, 5 decimals), or None when the rig has no
-    contact channel (all NaN)."""
-    a = np.concatenate([b.columns["contact_potential_v"] for b in blocks])[sl]
+def strided(blocks: list[SampleBlock], name: str, stride: int) -> np.ndarray:
+    """Every ``stride``-th sample of a column over consecutive blocks, from the first: the
+    same as slicing their concatenation, without concatenating the whole blocks."""
+    parts, offset = [], 0
+    for b in blocks:
+        parts.append(b.columns[name][(-offset) % stride :: stride])
+        offset += b.n
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+
+def contact_column(a: np.ndarray) -> list[float] | None:
+    """The page's ``contact_potential_v`` (V, 5 decimals) from its decimated samples, or
+    None when the rig has no contact channel (all NaN)."""
     if a.size == 0 or not np.isfinite(a).all():
         return None
     out: list[float] = np.round(a, 5).tolist()

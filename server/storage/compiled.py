@@ -116,3 +116,49 @@ def undelta8(shuf: np.ndarray, out: np.ndarray) -> None:
             v |= np.uint64(shuf[b * n + i]) << np.uint64(8 * b)
         acc = np.uint64(acc + v)
         out[i] = acc
+
+
+@njit(cache=True, nogil=True)
+def delta4(u: np.ndarray, out: np.ndarray) -> None:
+    """The inverse of :func:`undelta4`: differences of n uint32 (modulo 2^32, the first
+    against 0) byte-shuffled into ``out`` (4 n bytes: all first bytes, then all second ...)."""
+    n = u.shape[0]
+    prev = np.uint32(0)
+    for i in range(n):
+        v = u[i]
+        d = np.uint32(v - prev)
+        prev = v
+        out[i] = np.uint8(d & np.uint32(0xFF))
+        out[n + i] = np.uint8((d >> np.uint32(8)) & np.uint32(0xFF))
+        out[2 * n + i] = np.uint8((d >> np.uint32(16)) & np.uint32(0xFF))
+        out[3 * n + i] = np.uint8(d >> np.uint32(24))
+
+
+@njit(cache=True, nogil=True)
+def delta8(u: np.ndarray, out: np.ndarray) -> None:
+    """As :func:`delta4` for 8-byte values, modulo 2^64 (the inverse of :func:`undelta8`)."""
+    n = u.shape[0]
+    prev = np.uint64(0)
+    for i in range(n):
+        v = u[i]
+        d = np.uint64(v - prev)
+        prev = v
+        for b in range(8):
+            out[b * n + i] = np.uint8((d >> np.uint64(8 * b)) & np.uint64(0xFF))
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def to_counts(x: np.ndarray, quantum: float, tol: float, nan_count: int, out: np.ndarray) -> bool:
+    """``x`` (float64) as int32 counts of ``quantum`` into ``out``, NaN/inf as ``nan_count``;
+    False (``out`` then undefined) when a value is off the grid by more than ``tol`` counts
+    or out of the int32 range. Branch-free, so that LLVM vectorises it."""
+    inv = 1.0 / quantum
+    limit = 2.0**31 - 1.0
+    bad = 0
+    for i in range(x.shape[0]):
+        v = x[i] * inv
+        r = math.floor(v + 0.5)
+        finite = abs(v) < np.inf
+        bad += finite and (abs(v - r) > tol or abs(r) >= limit)
+        out[i] = np.int32(r) if finite and abs(r) < limit else nan_count
+    return bad == 0

@@ -14,19 +14,22 @@ table and are read from there (:class:`server.storage.db.RunDatabase`).
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from server.model.cycles import CYCLE_FIELDS, CycleMetrics
+from server.model.cycles import CYCLE_FIELDS, CycleMetrics, cycle_metrics_from_rows
 from server.storage.rawfile import RawColumn, RawFormatError, RawReader
 
 #: A run's cycles file: ``runs/<run_id>.cycles.hfrr`` beside its raw sample file.
 CYCLES_SUFFIX = ".cycles.hfrr"
 #: Column names in the file and in :func:`read_cycles`' arrays (``idx`` = CycleMetrics.index).
 NAMES = ("idx", *CYCLE_FIELDS)
+#: The CycleMetrics attributes of NAMES, in order.
+NAMES_OF_FIELDS = ("index", *CYCLE_FIELDS)
 
 _UNITS = {"t_s": "s", "thd": "1", "friction_coefficient": "1", "film_pct": "%"}
 
@@ -45,11 +48,15 @@ def cycle_columns() -> list[RawColumn]:
     return [RawColumn("idx", "<i8", "")] + [RawColumn(n, "<f8", _unit(n)) for n in CYCLE_FIELDS]
 
 
+_ROW = operator.attrgetter(*NAMES_OF_FIELDS)
+
+
 def to_arrays(rows: Sequence[CycleMetrics]) -> dict[str, np.ndarray]:
     """Cycles as columns (``idx`` int64, the rest float64)."""
-    out = {"idx": np.fromiter((r.index for r in rows), dtype=np.int64, count=len(rows))}
-    for name in CYCLE_FIELDS:
-        out[name] = np.fromiter((getattr(r, name) for r in rows), dtype=np.float64, count=len(rows))
+    table = np.array([_ROW(r) for r in rows], dtype=np.float64).reshape(len(rows), len(NAMES))
+    out = {"idx": table[:, 0].astype(np.int64)}
+    for k, name in enumerate(CYCLE_FIELDS, start=1):
+        out[name] = np.ascontiguousarray(table[:, k])
     return out
 
 
@@ -113,7 +120,7 @@ def count_and_last(path: Path) -> tuple[int, int | None]:
 def to_metrics(cols: dict[str, np.ndarray]) -> list[CycleMetrics]:
     """Columns back to CycleMetrics (NaN stays NaN)."""
     lists = [cols[n].tolist() for n in NAMES]
-    return [CycleMetrics(*row) for row in zip(*lists, strict=True)]
+    return cycle_metrics_from_rows(zip(*lists, strict=True))
 
 
 def second_means(cols: dict[str, np.ndarray], run_id: str) -> list[dict[str, Any]]:

@@ -158,6 +158,29 @@ def _pack(a: np.ndarray) -> bytes:
     return d.view(np.uint8).reshape(-1, a.itemsize).T.tobytes()
 
 
+def _payload(encoded: list[tuple[int, np.ndarray]], n: int) -> np.ndarray:
+    """A v2 chunk's payload before compression: the columns' flag bytes, then each column
+    as :func:`_pack` makes it (compiled, without the GIL, for 4- and 8-byte values)."""
+    from server.storage.compiled import delta4, delta8  # numba: on first use only
+
+    k = len(encoded)
+    out = np.empty(k + n * sum(a.itemsize for _, a in encoded), dtype=np.uint8)
+    out[:k] = [f for f, _ in encoded]
+    pos = k
+    for _, a in encoded:
+        size = a.itemsize * n
+        part = out[pos : pos + size]
+        u = np.ascontiguousarray(a).view(_uint(a.itemsize))
+        if a.itemsize == 4:
+            delta4(u, part)
+        elif a.itemsize == 8:
+            delta8(u, part)
+        else:
+            part[:] = np.frombuffer(_pack(a), dtype=np.uint8)
+        pos += size
+    return out
+
+
 def _unpack(blob: memoryview, n: int, dtype: np.dtype[Any]) -> np.ndarray:
     from server.storage.compiled import undelta4, undelta8  # numba: on first use only
 
@@ -173,18 +196,6 @@ def _unpack(blob: memoryview, n: int, dtype: np.dtype[Any]) -> np.ndarray:
         return out8.view(dtype)
     d = np.ascontiguousarray(shuf.reshape(size, n).T).view(_uint(size)).reshape(n)
     return np.cumsum(d, dtype=d.dtype).view(dtype)
-
-
-def _counts(c: RawColumn, x: np.ndarray) -> np.ndarray | None:
-    """``x`` (float) as int32 counts of ``c.quantum``; None when off the grid or out of range."""
-    v = np.asarray(x, dtype=np.float64) / c.quantum
-    finite = np.isfinite(v)
-    r = np.rint(np.where(finite, v, 0.0))
-    if np.any(np.abs(v[finite] - r[finite]) > _GRID_TOL) or np.any(np.abs(r) >= 2**31 - 1):
-        return None
-    counts = r.astype(np.int32)
-    counts[~finite] = NAN_COUNT
-    return counts
 
 
 def _from_counts(c: RawColumn, counts: np.ndarray) -> np.ndarray:
@@ -249,9 +260,12 @@ class RawWriter:
         if x.shape != (n,):
             raise ValueError(f"column {c.name}: shape {x.shape}, expected ({n},)")
         if c.quantum > 0:
-            counts = _counts(c, x)
-            if counts is None:
-                return _AS_FLOAT64, x.astype(np.float64)
+            from server.storage.compiled import to_counts  # numba: on first use only
+
+            x64 = np.ascontiguousarray(x, dtype=np.float64)
+            counts = np.empty(n, dtype=np.int32)
+            if not to_counts(x64, c.quantum, _GRID_TOL, NAN_COUNT, counts):
+                return _AS_FLOAT64, x64
             return _AS_SPECIFIED, counts
         return _AS_SPECIFIED, np.ascontiguousarray(x, dtype=c.dtype)
 
@@ -272,8 +286,7 @@ class RawWriter:
                 crc = zlib.crc32(b, crc)
             body = _CHUNK_BODY_V1.pack(CHUNK_MAGIC_V1, n, first_index, t_first, t_last, crc)
         else:
-            flags = bytes(f for f, _ in encoded)
-            payload = self._zstd.compress(flags + b"".join(_pack(a) for _, a in encoded))
+            payload = self._zstd.compress(_payload(encoded, n).data)
             crc = zlib.crc32(payload)
             body = _CHUNK_BODY.pack(CHUNK_MAGIC, n, first_index, t_first, t_last, len(payload), crc)
             parts = [payload]

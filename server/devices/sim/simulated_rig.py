@@ -9,15 +9,28 @@ starts the drive; ``stop`` switches coil and heater off.
 The rig's clock runs from ``connect``; the plant is simulated continuously (at rest with the
 coil off between tests). ``poll`` produces the samples that are due at wall-clock time x
 ``speed``, in blocks of at most ``max_block_s`` of wall time; ``speed=None`` runs as fast as
-the kernel goes, in blocks of ``max_fast_block_s`` of simulated time. A block produced more
+the kernel goes, in blocks of ``max_fast_block_s`` of simulated time (``max_drive_block_s``
+once the drive runs: per-block work is then amortised over more samples; the heating
+phase and the centring move keep the shorter blocks, so phase changes happen as
+promptly as before). While the drive runs at ``speed=None`` the rig computes one block
+ahead on a thread of its own (the kernel runs without the GIL, so it overlaps the caller's
+work on the block it has); a command (stop, close) drops that block undelivered, so no
+sample computed after a stop decision is ever seen (the plant has run on for that block:
+the next samples continue from there, the sample counter jumps, and the predicted scar
+stays that of the last delivered sample). Meanwhile the interpreter's thread switch
+interval is :data:`AHEAD_SWITCH_INTERVAL_S` (restored by ``close``): with the default 5 ms
+the kernel's thread, back from a block, waited up to 5 ms for the GIL while the worker and
+the recorder ran Python. A block produced more
 than ``overrun_s`` behind the clock counts as an overrun, and the clock is re-based
 (simulated time slows down rather than jumping). Idle, the rig runs at real time.
 """
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 
@@ -38,6 +51,9 @@ from server.devices.sim.simulator import Block, Simulation
 from server.devices.sim.tribology import MotionState, TriboBench
 from server.fluids import get_fluid
 from server.params import LoadSplit, PlantParams, RigParams
+
+#: Thread switch interval while blocks are computed ahead, s (the interpreter's default: 5 ms).
+AHEAD_SWITCH_INTERVAL_S = 5e-4
 
 
 def _idle_controller(period_s: float) -> Controller:
@@ -63,6 +79,7 @@ class SimulatedRig:
         split: LoadSplit | None = None,
         max_block_s: float = 0.02,
         max_fast_block_s: float = 0.5,
+        max_drive_block_s: float = 2.0,
         overrun_s: float = 0.05,
     ) -> None:
         if speed is not None and speed <= 0:
@@ -74,6 +91,7 @@ class SimulatedRig:
         self.split = split or LoadSplit.model_validate({})
         self.max_block_s = max_block_s
         self.max_fast_block_s = max_fast_block_s
+        self.max_drive_block_s = max_drive_block_s
         self.overrun_s = overrun_s
         self._lock = threading.Lock()
         self._sim: Simulation | None = None
@@ -82,6 +100,12 @@ class SimulatedRig:
         self._started = False
         self._bench: TriboBench | None = None
         self._scar: dict[str, float] | None = None
+        self._ahead: Future[SampleBlock] | None = None
+        self._ahead_pool: ThreadPoolExecutor | None = None
+        #: the scar at the last delivered sample while a block is computed ahead
+        self._scar_delivered: dict[str, float] | None = None
+        self._scar_pinned = False
+        self._switch_interval_s: float | None = None
         self._motion = MotionState(False)
         self._wall0 = 0.0
         self._k_wall0 = 0
@@ -212,6 +236,7 @@ class SimulatedRig:
         self._rebase(time.monotonic())
 
     def stop(self) -> None:
+        self._drop_ahead()
         with self._lock:
             if self._sim is not None:
                 self._sim.controller.stop_drive()
@@ -232,18 +257,53 @@ class SimulatedRig:
             return self._scar
 
     def poll(self, timeout_s: float) -> SampleBlock | None:
+        ahead, self._ahead = self._ahead, None
+        if ahead is not None:
+            block = ahead.result()
+            self._compute_ahead()
+            return block
         deadline = time.monotonic() + max(0.0, timeout_s)
         while True:
             with self._lock:
                 sim = self._require()
                 n = self._due(sim, time.monotonic())
                 if n > 0:
-                    return self._produce(sim, n)
+                    block = self._produce(sim, n)
+                    break
                 wait = self._time_to_next(sim)
             now = time.monotonic()
             if now >= deadline:
                 return None
             time.sleep(max(0.0005, min(wait, deadline - now)))
+        self._compute_ahead()
+        return block
+
+    def _compute_ahead(self) -> None:
+        """At ``speed=None`` while the drive runs: start computing the next block."""
+        if not (self.speed is None and self._driving and self._centring is None):
+            return
+        if self._ahead_pool is None:
+            self._ahead_pool = ThreadPoolExecutor(1, thread_name_prefix="hfrr-sim-ahead")
+            self._switch_interval_s = sys.getswitchinterval()
+            sys.setswitchinterval(min(self._switch_interval_s, AHEAD_SWITCH_INTERVAL_S))
+        self._ahead = self._ahead_pool.submit(self._produce_ahead)
+
+    def _produce_ahead(self) -> SampleBlock:
+        with self._lock:
+            sim = self._require()
+            bench = self._bench
+            self._scar_delivered = bench.wear_scar_um() if bench is not None else self._scar
+            return self._produce(sim, self._due(sim, time.monotonic()))
+
+    def _drop_ahead(self) -> None:
+        """Wait for the block being computed ahead and drop it (see the module docstring)."""
+        ahead, self._ahead = self._ahead, None
+        if ahead is None:
+            return
+        ahead.exception()  # its error, if any, is the dropped block's
+        with self._lock:
+            self._scar = self._scar_delivered
+            self._scar_pinned = True
 
     def health(self) -> RigHealth:
         with self._lock:
@@ -266,6 +326,12 @@ class SimulatedRig:
         self.stop()
         with self._lock:
             self._sim = None
+        if self._ahead_pool is not None:
+            self._ahead_pool.shutdown(wait=True)
+            self._ahead_pool = None
+        if self._switch_interval_s is not None:
+            sys.setswitchinterval(self._switch_interval_s)
+            self._switch_interval_s = None
 
     # -- internals ----------------------------------------------------------------------
     def _require(self) -> Simulation:
@@ -285,7 +351,9 @@ class SimulatedRig:
 
     def _due(self, sim: Simulation, now: float) -> int:
         if self._started and self.speed is None:
-            return max(1, round(self.max_fast_block_s / self.rig.control_period_s))
+            drive = self._driving and self._centring is None
+            block_s = self.max_drive_block_s if drive else self.max_fast_block_s
+            return max(1, round(block_s / self.rig.control_period_s))
         cap = max(1, round(self.max_block_s * self._rate()))
         due = self._k_wall0 + int((now - self._wall0) * self._rate()) - sim.k
         lag = due / self._rate()
@@ -306,7 +374,9 @@ class SimulatedRig:
         """Heater off and the test's bench dropped (no slow rows while idle)."""
         if self._bench is not None:
             self._bench.heater_off()
-            self._scar = self._bench.wear_scar_um()
+            if not self._scar_pinned:
+                self._scar = self._bench.wear_scar_um()
+        self._scar_pinned = False
         self._bench = None
         if self._sim is not None:
             self._sim.contact_mu_factor = 1.0
@@ -364,15 +434,15 @@ class SimulatedRig:
             self._rebase(time.monotonic())
         return SampleBlock(
             first_index=first,
-            columns={
-                "t_s": d[kernel.OUT_T].copy(),
-                "position_m": d[kernel.OUT_XM].copy(),
-                "voltage_v": d[kernel.OUT_U].copy(),
+            columns={  # the kernel's rows (a fresh array per block): views, no copies
+                "t_s": np.ascontiguousarray(d[kernel.OUT_T]),
+                "position_m": np.ascontiguousarray(d[kernel.OUT_XM]),
+                "voltage_v": np.ascontiguousarray(d[kernel.OUT_U]),
                 "friction_n": b.friction_sensor_n,
                 "normal_force_n": b.normal_force_sensor_n,
-                "amplitude_m": d[kernel.OUT_AMP].copy(),
-                "offset_m": d[kernel.OUT_DC].copy(),
-                "target_m": d[kernel.OUT_AREF].copy(),
+                "amplitude_m": np.ascontiguousarray(d[kernel.OUT_AMP]),
+                "offset_m": np.ascontiguousarray(d[kernel.OUT_DC]),
+                "target_m": np.ascontiguousarray(d[kernel.OUT_AREF]),
                 "contact_potential_v": potential[: b.n],
             },
             trip=trip,

@@ -66,24 +66,35 @@ class AmbientReading:
 
 class AmbientDrift:
     """Seeded lab air: each quantity = mean + an Ornstein-Uhlenbeck drift (exact update per
-    step), read with Gaussian noise; starts at a draw from the drift's stationary law."""
+    step), read with Gaussian noise; starts at a draw from the drift's stationary law.
+
+    The normal draws come from the generator in batches, used in the order single draws
+    would be (the values are the same), with plain floats per step."""
 
     def __init__(self, params: AmbientParams | None = None, seed: int = 0) -> None:
         self.params = params or AmbientParams()
         self._rng = np.random.default_rng(seed)
+        self._normals: list[float] = []
         p = self.params
-        self._drift = self._rng.standard_normal(2) * (p.temperature_drift_c, p.rh_drift_pct)
-        self._sd = np.array([p.temperature_drift_c, p.rh_drift_pct])
-        self._noise = np.array([p.temperature_noise_c, p.rh_noise_pct])
+        z0, z1 = self._draw2()
+        self._drift = (z0 * p.temperature_drift_c, z1 * p.rh_drift_pct)
         self._decay: dict[float, tuple[float, float]] = {}
         self.reading = self._read()
 
+    def _draw2(self) -> tuple[float, float]:
+        if len(self._normals) < 2:
+            self._normals = self._rng.standard_normal(1024).tolist()
+            self._normals.reverse()
+        pop = self._normals.pop
+        return pop(), pop()
+
     def _read(self) -> AmbientReading:
         p = self.params
-        t = p.temperature_c + float(self._drift[0])
-        rh = min(max(p.rh_pct + float(self._drift[1]), 0.0), 100.0)
-        noise = self._rng.standard_normal(2) * self._noise
-        return AmbientReading(t, rh, t + float(noise[0]), min(max(rh + float(noise[1]), 0), 100))
+        t = p.temperature_c + self._drift[0]
+        rh = min(max(p.rh_pct + self._drift[1], 0.0), 100.0)
+        z0, z1 = self._draw2()
+        noise_t, noise_rh = z0 * p.temperature_noise_c, z1 * p.rh_noise_pct
+        return AmbientReading(t, rh, t + noise_t, min(max(rh + noise_rh, 0), 100))
 
     def advance(self, dt_s: float) -> AmbientReading:
         """Advance ``dt_s`` seconds; the new state and readings."""
@@ -93,7 +104,12 @@ class AmbientDrift:
             d = (a, math.sqrt(1.0 - a * a))
             self._decay[dt_s] = d
         a, b = d
-        self._drift = a * self._drift + b * self._sd * self._rng.standard_normal(2)
+        p = self.params
+        z0, z1 = self._draw2()
+        self._drift = (
+            a * self._drift[0] + b * p.temperature_drift_c * z0,
+            a * self._drift[1] + b * p.rh_drift_pct * z1,
+        )
         self.reading = self._read()
         return self.reading
 
