@@ -3,8 +3,9 @@
 Starts the real server (``tests.conftest`` ``start_server``, simulated rig, ``--speed max``)
 on a fresh data directory, and ``--runs`` times starts the ISO 12156-1 recipe (4500 s, with
 its bath heating) through ``POST /api/rig/start``, waits for the run to be stored (not
-``live``), and reads the server's RSS (``/proc/<pid>/status`` VmRSS) then. ``rss_growth_mb``
-is the RSS at the end of the last run minus that at the end of the first (MB = 2^20 B).
+``live``, and its conformance, written last, there), and reads the server's RSS
+(``/proc/<pid>/status`` VmRSS) then. ``rss_growth_mb`` is the RSS at the end of the last
+run minus that at the end of the first (MB = 2^20 B).
 
     .venv/bin/python bench/soak.py [--runs 6] [--duration-s 4500]
 
@@ -65,7 +66,8 @@ def main() -> int:
 
                 def stored(run_id: str = run_id) -> Any:
                     d = c.get(f"/api/runs/{run_id}").json()
-                    return d if not d["live"] and d["outcome"] not in ("starting",) else None
+                    done = not d["live"] and d["outcome"] not in ("starting",)
+                    return d if done and d.get("conformance") is not None else None
 
                 d = wait_for(stored, 900, every=0.5)
                 rss.append(rss_mb(srv.proc.pid))

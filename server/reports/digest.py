@@ -18,15 +18,17 @@ def _sidecar(path: Path) -> Path:
     return path.with_name(path.name + ".sha256")
 
 
-def store_digest(path: Path) -> str | None:
-    """Hash ``path`` (hex SHA-256) and write it beside the file; None if there is no file."""
+def store_digest(path: Path, digest: str | None = None) -> str | None:
+    """Hash ``path`` (hex SHA-256; ``digest`` when the writer hashed what it wrote) and
+    write it beside the file; None if there is no file."""
     if not path.exists():
         return None
-    h = hashlib.sha256()
-    with path.open("rb") as f:
-        while chunk := f.read(_CHUNK):
-            h.update(chunk)
-    digest = h.hexdigest()
+    if digest is None:
+        h = hashlib.sha256()
+        with path.open("rb") as f:
+            while chunk := f.read(_CHUNK):
+                h.update(chunk)
+        digest = h.hexdigest()
     _sidecar(path).write_text(f"{digest}  {path.name}\n", encoding="ascii")
     return digest
 

@@ -31,6 +31,7 @@ written: they see the chunks complete at the moment they scan.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import struct
@@ -241,12 +242,16 @@ class RawWriter:
         self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_APPEND, 0o644)
         self.size = 0
         self.rows = 0
+        #: SHA-256 of everything written (the file's digest once closed, without a re-read)
+        self.sha256 = hashlib.sha256()
         self._write([_FILE_HEADER.pack(MAGIC, len(blob), zlib.crc32(blob)), blob])
         self.sync()
         _fsync_dir(path.parent)
 
     def _write(self, parts: list[bytes]) -> None:
         total = sum(len(p) for p in parts)
+        for p in parts:
+            self.sha256.update(p)
         done = os.writev(self._fd, parts)
         if done != total:  # a short write: finish it (regular files rarely do this)
             rest = b"".join(parts)[done:]

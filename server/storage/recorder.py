@@ -66,6 +66,7 @@ from server.storage.budget import (
 )
 from server.storage.cyclefile import CYCLES_SUFFIX, read_cycles, second_means, to_metrics
 from server.storage.db import RunColumns, RunDatabase, default_url, dumps
+from server.storage.memory import release_free_memory
 from server.storage.queue_store import SqlQueueStore
 from server.storage.rawfile import RawColumn, RawWriter, _fsync_dir
 from server.storage.recovery import recover_interrupted
@@ -507,7 +508,8 @@ class StorageRecorder:
                 o.t_motion = snap.t_motion_s
             self._raw_error(o, o.close())
             try:  # SHA-256 beside the raw file, for the test report (else made on demand)
-                store_raw_digest(o.path)
+                known = o.raw.sha256.hexdigest() if o.raw is not None and not o.failed else None
+                store_raw_digest(o.path, known)
             except OSError as exc:
                 log.warning("run log: SHA-256 of %s not stored: %s", o.path.name, exc)
             fill_summary(snap.summary, o.slow_path if o.slow else None, o.t_motion)
@@ -527,6 +529,8 @@ class StorageRecorder:
         finally:
             self._live.discard(snap.run_id)
         self._store_conformance(snap, cols)
+        del cols
+        release_free_memory()  # the run's buffers: back to the OS (server.storage.memory)
 
     def _retry_ends(self) -> None:
         """Write the run ends an earlier commit could not (space may have come back)."""

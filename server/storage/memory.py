@@ -1,0 +1,45 @@
+"""Give the heap's free memory back to the OS at a run's end (glibc ``malloc_trim``).
+
+A run at ``--speed max`` allocates and frees large numpy buffers (blocks of 20,000 samples,
+chunk payloads, the cycles read back for the conformance) from several threads, so from
+several glibc arenas. glibc's mmap threshold rises to the largest buffer freed (up to
+32 MB), after which such buffers come from the arenas, and freed arena memory stays in the
+process: RSS rose in steps at each run's end (``bench/soak.py``). ``malloc_trim(0)`` returns
+the free pages of every arena. Elsewhere than glibc this does nothing.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+from collections.abc import Callable
+from functools import cache
+
+log = logging.getLogger("hfrr.storage")
+
+
+@cache
+def _malloc_trim() -> Callable[[int], int] | None:
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:
+        return None
+    trim = getattr(libc, "malloc_trim", None)
+    if trim is None:
+        return None
+    trim.argtypes = [ctypes.c_size_t]
+    trim.restype = ctypes.c_int
+    fn: Callable[[int], int] = trim
+    return fn
+
+
+def release_free_memory() -> bool:
+    """Return free heap pages to the OS; True when glibc released some."""
+    trim = _malloc_trim()
+    if trim is None:
+        return False
+    try:
+        return bool(trim(0))
+    except OSError as exc:  # pragma: no cover - a libc without it behaves as absent
+        log.debug("malloc_trim failed: %s", exc)
+        return False
