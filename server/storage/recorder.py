@@ -66,7 +66,7 @@ from server.storage.budget import (
 )
 from server.storage.cyclefile import CYCLES_SUFFIX, read_cycles, second_means, to_metrics
 from server.storage.db import RunColumns, RunDatabase, default_url, dumps
-from server.storage.memory import release_free_memory
+from server.storage.memory import limit_arenas, release_free_memory
 from server.storage.queue_store import SqlQueueStore
 from server.storage.rawfile import RawColumn, RawWriter, _fsync_dir
 from server.storage.recovery import recover_interrupted
@@ -158,6 +158,7 @@ class StorageRecorder:
         self._pending_ends: dict[str, RunColumns] = {}
         self._last_sync = time.monotonic()
         self._closed = False
+        limit_arenas()  # before the writer and the run threads allocate (server.storage.memory)
         self._thread = threading.Thread(target=self._loop, name="hfrr-run-log", daemon=True)
         self._thread.start()
         self.retention: RetentionTask | None = None
