@@ -346,6 +346,7 @@ class StorageRecorder:
             self._on_begin(msg[1])
         elif kind == "end":
             self._on_end(msg[1])
+            release_free_memory()  # the run's buffers back to the OS (server.storage.memory)
         elif kind == "dropped":
             self._on_dropped(msg[1], msg[2])
         elif kind == "flush":
@@ -530,8 +531,6 @@ class StorageRecorder:
         finally:
             self._live.discard(snap.run_id)
         self._store_conformance(snap, cols)
-        del cols
-        release_free_memory()  # the run's buffers: back to the OS (server.storage.memory)
 
     def _retry_ends(self) -> None:
         """Write the run ends an earlier commit could not (space may have come back)."""
