@@ -66,6 +66,7 @@ from server.storage.budget import (
 )
 from server.storage.cyclefile import CYCLES_SUFFIX, read_cycles, second_means, to_metrics
 from server.storage.db import RunColumns, RunDatabase, default_url, dumps
+from server.storage.memory import limit_arenas, release_free_memory
 from server.storage.queue_store import SqlQueueStore
 from server.storage.rawfile import RawColumn, RawWriter, _fsync_dir
 from server.storage.recovery import recover_interrupted
@@ -160,6 +161,7 @@ class StorageRecorder:
         self._pending_ends: dict[str, RunColumns] = {}
         self._last_sync = time.monotonic()
         self._closed = False
+        limit_arenas()  # before the writer and the run threads allocate (server.storage.memory)
         self._thread = threading.Thread(target=self._loop, name="hfrr-run-log", daemon=True)
         self._thread.start()
         self.retention: RetentionTask | None = None
@@ -348,6 +350,7 @@ class StorageRecorder:
             self._on_begin(msg[1])
         elif kind == "end":
             self._on_end(msg[1])
+            release_free_memory()  # the run's buffers back to the OS (server.storage.memory)
         elif kind == "dropped":
             self._on_dropped(msg[1], msg[2])
         elif kind == "flush":
@@ -512,7 +515,8 @@ class StorageRecorder:
                 o.t_motion = snap.t_motion_s
             self._raw_error(o, o.close())
             try:  # SHA-256 beside the raw file, for the test report (else made on demand)
-                store_raw_digest(o.path)
+                known = o.raw.sha256.hexdigest() if o.raw is not None and not o.failed else None
+                store_raw_digest(o.path, known)
             except OSError as exc:
                 log.warning("run log: SHA-256 of %s not stored: %s", o.path.name, exc)
             self.replica.note_run(o, ended=True)
@@ -681,18 +685,6 @@ def make_recorder(settings: Settings, *, conformance: Conformance | None = None)
         rig_id=settings.rig_id,
         min_free_mb=settings.min_free_mb,
         conformance=conformance,
-        retention=retention_policy(settings),
+        retention=RetentionPolicy.from_settings(settings),
         shared_dir=settings.shared_data_dir,
-    )
-
-
-def retention_policy(settings: Settings) -> RetentionPolicy | None:
-    """The raw retention the settings ask for (None: keep every sample)."""
-    if settings.raw_retention_days is None:
-        return None
-    return RetentionPolicy(
-        days=settings.raw_retention_days,
-        action=settings.raw_retention_action,
-        factor=settings.raw_retention_factor,
-        interval_s=settings.raw_retention_interval_s,
     )

@@ -30,6 +30,7 @@ from typing import Any, Literal
 import numpy as np
 from sqlalchemy import select
 
+from server.config import Settings
 from server.model.states import ACTIVE
 from server.periodic import Periodic
 from server.storage import schema
@@ -51,6 +52,18 @@ class RetentionPolicy:
     action: Literal["decimate", "drop"] = "decimate"
     factor: int = 10
     interval_s: float = 3600.0
+
+    @classmethod
+    def from_settings(cls, settings: Settings) -> RetentionPolicy | None:
+        """The raw retention the settings ask for (None: keep every sample)."""
+        if settings.raw_retention_days is None:
+            return None
+        return cls(
+            days=settings.raw_retention_days,
+            action=settings.raw_retention_action,
+            factor=settings.raw_retention_factor,
+            interval_s=settings.raw_retention_interval_s,
+        )
 
 
 def due_runs(db: RunDatabase, policy: RetentionPolicy, now: float, rig_id: str = "") -> list[Any]:
