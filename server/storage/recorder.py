@@ -52,7 +52,7 @@ from server.model.events import (
 )
 from server.model.record import RunRecord
 from server.model.runlog import Deleted
-from server.model.states import RunState
+from server.model.states import ACTIVE, RunState
 from server.model.summary import RunSummary
 from server.recipes import ConformanceReport
 from server.reports.digest import store_digest as store_raw_digest
@@ -340,7 +340,9 @@ class StorageRecorder:
             _, run_id, ev = msg
             self._events.append((run_id, ev))
             o = self._open.get(run_id) if run_id else None
-            if o is not None and isinstance(ev, StateChange):
+            # the row's outcome turns final only with the end's commit (summary, events, end
+            # time at once): a reader never sees a terminal run without its last events
+            if o is not None and isinstance(ev, StateChange) and ev.state in ACTIVE:
                 o.state = ev.state
         elif kind == "motion":
             o = self._open.get(msg[1])
