@@ -241,7 +241,10 @@ class SimulatedRig:
             if self._sim is not None:
                 self._sim.controller.stop_drive()
                 self._sim.x_limit_m = float("inf")
-                if self._driving:
+                if self._driving or self._started:
+                    # idle streams at wall-clock pace again from here: a heating phase at
+                    # speed max ran the plant far ahead of the wall clock (without a rebase
+                    # no sample came until the wall clock caught up: link_lost at the next start)
                     self._driving = False
                     self._rebase(time.monotonic())
             self._driving = False
