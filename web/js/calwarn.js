@@ -23,8 +23,14 @@ export class CalibrationBanner {
         {},
         el("strong", { text: "Calibration warning: " }),
         `${run} although this rig is not fully verified or calibrated. `,
-        el("ul", {}, ...problems.map((p) => el("li", { text: sentence(p) }))),
-        el("span", { class: "muted", text: "Its result may not be accepted under the standard. Record the missing calibration or verification on the Lab page to clear this." }),
+        // one line on the dashboard (the plots stay in view); the list opens on a click
+        el(
+          "details",
+          { class: "calibration-details" },
+          el("summary", { text: `${problems.length} ${problems.length === 1 ? "problem" : "problems"}: ${sentence(problems[0] || "")}` }),
+          el("ul", {}, ...problems.map((p) => el("li", { text: sentence(p) }))),
+          el("span", { class: "muted", text: "Its result may not be accepted under the standard. Record the missing calibration or verification on the Lab page to clear this." }),
+        ),
       ),
       el("button", { type: "button", class: "calibration-dismiss", text: "Dismiss", onclick: () => this.hide() }),
     );
@@ -34,6 +40,11 @@ export class CalibrationBanner {
 
   hide() {
     this.node.hidden = true;
+  }
+
+  /** A new run started: a banner about an earlier run goes (a warned start sends its own). */
+  onRun(run) {
+    if (run && this.node.dataset.run && run.run_id !== this.node.dataset.run) this.hide();
   }
 
   /** On (re)connecting (`hello`): a page opened after the warned start asks the lab status

@@ -49,6 +49,7 @@ const link = new LiveLink({
         break;
       case "state":
         status.setState(msg.state, msg.run);
+        calibration.onRun(msg.run);
         plots.setRun(msg.run);
         if (TERMINAL.has(msg.state.state) && history.available !== false) history.refresh();
         awaitRecord(msg.state, msg.run);
