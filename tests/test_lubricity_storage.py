@@ -19,6 +19,7 @@ import pytest
 
 from server.devices.rig import SLOW_COLUMNS
 from server.model.cycles import CycleMetrics
+from server.model.events import StateChange
 from server.model.states import RunState
 from server.model.summary import RunSummary
 from server.storage.db import RunDatabase, default_url
@@ -260,3 +261,26 @@ def test_sigkill_while_recording_keeps_the_slow_series_readable(tmp_path: Path) 
         assert samples["contact_potential_v"].notna().all()
     finally:
         rec.close()
+
+
+def test_a_run_turns_terminal_in_the_log_only_with_its_end(rec: StorageRecorder) -> None:
+    """The progress commits keep the live state: a reader never sees a run tripped before its
+    last events and summary are stored (they come with the end, in one commit)."""
+    run = run_record("sim-1-20260101T000000-000002", duration_s=10.0)
+    run.state = RunState.RUNNING
+    rec.begin(run)
+    rec.samples(run, block(0, 1000))
+    start = StateChange(previous=RunState.STARTING, state=RunState.RUNNING, run_id=run.run_id)
+    trip = StateChange(previous=RunState.RUNNING, state=RunState.TRIPPED, run_id=run.run_id)
+    rec.event(run, start)
+    rec.event(run, trip)
+    rec.flush()  # a progress commit after the trip's state change, before the end
+    row = rec.db.get_run(run.run_id)
+    assert row is not None and row.state == "running" and row.ended_at is None
+    run.state, run.reason, run.ended_at = RunState.TRIPPED, "travel", 1.0
+    run.summary = RunSummary(samples=1000)
+    rec.end(run)
+    rec.flush()
+    row = rec.db.get_run(run.run_id)
+    assert row is not None and row.state == "tripped" and row.ended_at == 1.0
+    assert [e.type for e in rec.db.events(run.run_id)] == ["state", "state"]
