@@ -30,7 +30,7 @@ from urllib.parse import unquote
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from tests.conftest import CHROMIUM, CHROMIUM_FLAGS, Server, start_server  # noqa: E402
+from tests.conftest import CHROMIUM, CHROMIUM_FLAGS, Server, start_server, wait_for  # noqa: E402
 
 HFRR = (sys.executable, "-m", "server.cli")
 #: page 1 of the PDF at 80 dpi (an A4 page 662×935 px)
@@ -180,6 +180,18 @@ def queue_and_plain_sim(page: Any, s: Server, shots: Shots) -> str:
     return str(run_id["run"]["run_id"])
 
 
+def fluid_runs(s: Server) -> list[str]:
+    """Two 10-minute heated runs at the ISO set points on other fluids (for the comparison)."""
+    ids = []
+    heated = {"frequency_hz": 50, "amplitude_um": 500, "normal_force_n": 1.961, "duration_s": 600}
+    with s.op() as c:
+        for fluid in ("reference-low", "ulsd-additive"):
+            spec = {**heated, "fluid_temperature_c": 60, "fluid": fluid, "sample_label": fluid}
+            ids.append(str(c.post("/api/rig/start", json=spec).json()["run"]["run_id"]))
+            wait_for(lambda: c.get("/api/rig").json()["state"]["state"] == "completed", 120)
+    return ids
+
+
 def trip(page: Any, s: Server, shots: Shots) -> None:
     with s.op() as c:
         c.post("/api/rig/start", json=UNSTABLE_PR)
@@ -211,12 +223,13 @@ def take(out: Path) -> list[str]:
                 page = login(ctx, s, token)
                 iso_run = iso_test(page, shots)
                 report(ctx, s, iso_run, shots, tmp)
-                plain_run = queue_and_plain_sim(page, s, shots)
+                queue_and_plain_sim(page, s, shots)
                 trip(page, s, shots)
+                others = fluid_runs(s)
                 vctx = browser.new_context(viewport=VIEWPORT)
                 vpage = login(vctx, s, viewer)
                 shots.page(vpage, "viewer.png", 800)
-                vpage.goto(f"{s.base}/compare?runs={iso_run},{plain_run}")
+                vpage.goto(f"{s.base}/compare?runs={','.join([iso_run, *others])}")
                 wait_js(vpage, "() => document.querySelectorAll('.js-plotly-plot').length > 0")
                 shots.page(vpage, "compare.png", 1000)
                 vpage.goto(f"{s.base}/lab")

@@ -131,6 +131,10 @@ def test_restart_keeps_queue_and_never_restarts_the_interrupted_item(
     )
     with s.op() as c:
         c.post("/api/queue/pause")
+        # the run's row is in the run log (its first commit; a kill within the first flush
+        # interval would leave only the queue's record of it)
+        run_id = next(i for i in queue(s)["items"] if i["id"] == long_id)["run_id"]
+        assert c.get(f"/api/runs/{run_id}").status_code == 200
     s.stop(signal.SIGKILL)
     s2 = server_factory("--speed", "5", data_dir=data)
     q = queue(s2)

@@ -15,6 +15,7 @@ export class CalibrationBanner {
 
   /** Show the message `{run_id, warnings, policy}` in plain words. */
   show(msg) {
+    this.shown = (this.shown || 0) + 1;
     const problems = msg.warnings || [];
     const run = msg.run_id ? `Run ${msg.run_id} started` : "This run started";
     this.node.replaceChildren(
@@ -44,6 +45,7 @@ export class CalibrationBanner {
 
   /** A new run started: a banner about an earlier run goes (a warned start sends its own). */
   onRun(run) {
+    if (run) this.runId = run.run_id;
     if (run && this.node.dataset.run && run.run_id !== this.node.dataset.run) this.hide();
   }
 
@@ -51,7 +53,10 @@ export class CalibrationBanner {
    * (GET /api/lab: this rig's warnings of its last start) and shows them for its run. */
   async recall(rigId, run) {
     if (!run || !rigId || this.node.dataset.run === run.run_id) return;
+    const before = this.shown || 0;
     const got = await getJSON("/api/lab");
+    // a newer warning or another run came while asking: the answer is about an older run
+    if ((this.shown || 0) !== before || (this.runId && this.runId !== run.run_id)) return;
     const rig = got.ok ? (got.data.rigs || []).find((r) => r.rig_id === rigId) : null;
     if (rig && rig.run_id === run.run_id && (rig.start_warnings || []).length) {
       this.show({ run_id: run.run_id, warnings: rig.start_warnings });
