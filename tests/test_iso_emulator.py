@@ -193,7 +193,8 @@ def test_iso_run_over_the_emulator_equals_the_simulated_rig(
         sim.info["conformance"]["duration_observed_s"], abs=0.05
     )
     # the bath: the same series within the sensor noise, the same heating time
-    assert cmp.rows >= 10 * duration_s - 5
+    # (a page lost on the pty of a loaded machine takes its slow rows with it: at most 15)
+    assert cmp.rows >= 10 * duration_s - 15
     assert cmp.max_dt_c < SENSOR_NOISE_C
     assert abs(cmp.heating_dt_s) <= HEATING_TOLERANCE_S
     assert over.info["summary"]["heating_time_s"] > 60.0

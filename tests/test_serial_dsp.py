@@ -509,6 +509,11 @@ def start_on_lossy_link(s: Server, spec: dict[str, Any], attempts: int = 4) -> s
     with s.op() as c:
         for _ in range(attempts):
             r = c.post("/api/rig/start", json=spec)
+            if r.status_code == 409 and "acknowledge" in r.text:
+                # a start that got through CONFIGURE but lost the link after it tripped
+                # link_lost: the operator acknowledges and presses Start again
+                c.post("/api/rig/acknowledge")
+                continue
             if not (r.status_code == 503 and "no ACK" in r.text):
                 break
     assert r.status_code == 200, r.text
