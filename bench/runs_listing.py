@@ -26,10 +26,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from server import __version__
 from server.model.summary import RunSummary
 from server.spec import TestSpec
-from server.storage.db import RunDatabase, default_url, dumps
+from server.storage.db import RunDatabase, default_url
+from server.storage.recorder import spec_columns
 from server.storage.schema import RunColumns
 from tests.conftest import start_server
 
@@ -61,15 +61,8 @@ def fill(data_dir: Path, n: int, days: float) -> tuple[float, float]:
             {
                 "id": run_id,
                 "rig_id": rig,
-                "spec_json": spec.model_dump_json(),
-                "recipe": spec.recipe,
-                "controller": spec.controller.value,
-                "gains_json": dumps(spec.gains),
-                "operator": spec.operator,
-                "sample_label": spec.sample_label,
-                "specimen_label": spec.specimen_label,
+                **spec_columns(spec),
                 "started_by": "bench",
-                "software_version": __version__,
                 "started_at": started,
                 "ended_at": started + 4700.0,
                 "state": rnd.choice(OUTCOMES),

@@ -384,15 +384,8 @@ class StorageRecorder:
         values: RunColumns = {
             "id": snap.run_id,
             "rig_id": self.rig_id or snap.run_id.rsplit("-", 2)[0],
-            "spec_json": spec.model_dump_json(),
-            "recipe": spec.recipe,
-            "controller": spec.controller.value,
-            "gains_json": dumps(spec.gains),
-            "operator": spec.operator,
-            "sample_label": spec.sample_label,
-            "specimen_label": spec.specimen_label,
+            **spec_columns(spec),
             "started_by": snap.by,
-            "software_version": __version__,
             "started_at": snap.started_at,
             "state": snap.state.value,
             "values_json": "{}",
@@ -675,6 +668,20 @@ class StorageRecorder:
             ) from exc
         log.warning("run log works again after: %s", self.error)
         self.error = None
+
+
+def spec_columns(spec: TestSpec) -> RunColumns:
+    """The run row's columns that come from its spec (and this software's version)."""
+    return {
+        "spec_json": spec.model_dump_json(),
+        "recipe": spec.recipe,
+        "controller": spec.controller.value,
+        "gains_json": dumps(spec.gains),
+        "operator": spec.operator,
+        "sample_label": spec.sample_label,
+        "specimen_label": spec.specimen_label,
+        "software_version": __version__,
+    }
 
 
 def make_recorder(settings: Settings, *, conformance: Conformance | None = None) -> StorageRecorder:
