@@ -127,7 +127,7 @@ def test_old_database_cycle_rows_still_read_after_the_migration(tmp_path: Path) 
     try:
         assert db.cycles_file("old-1") is None
         assert db.cycle_count("old-1") == 120 and db.last_cycle_index("old-1") == 119
-        got = db.cycle_metrics("old-1")
+        got = db.cycle_batch("old-1")
         assert [c.index for c in got] == list(range(120))
         assert got[7].film_pct != got[7].film_pct  # NaN (stored as NULL) stays NaN
         assert got[8].film_pct == 80.0
@@ -168,7 +168,7 @@ def test_recorded_run_keeps_cycles_in_its_file_not_in_the_database(tmp_path: Pat
         secs = rec.db.cycle_seconds(run_id)
         assert [s.second for s in secs] == [0, 1, 2, 3][: len(secs)] and len(secs) >= 3
         assert sum(s.n for s in secs) == n
-        stored = rec.db.cycle_metrics(run_id)
+        stored = rec.db.cycle_batch(run_id)
         a, b = stored[-1].as_dict(), run.cycles[-1].as_dict()  # bit for bit, NaN as NaN
         assert {k: v for k, v in a.items() if v == v} == {k: v for k, v in b.items() if v == v}
         assert [k for k, v in a.items() if v != v] == [k for k, v in b.items() if v != v]

@@ -112,7 +112,7 @@ def test_new_channels_round_trip_through_the_recorder(rec: StorageRecorder) -> N
     assert slow["t_s"].size == 25 and slow["t_s"][0] == 0.0
     assert np.allclose(slow["fluid_temperature_c"], bath_c(slow["t_s"]), atol=1e-5)
     # cycles keep the new fields; the summary gets the slow figures the worker left out
-    cyc = rec.db.cycle_metrics(run_id)
+    cyc = rec.db.cycle_batch(run_id)
     assert [c.film_pct for c in cyc[:3]] == [40.0, 41.0, 42.0]
     assert cyc[-1].fluid_temperature_c == pytest.approx(59.5 + 0.74)
     summary = RunSummary.model_validate_json(row.summary_json)

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import json
+import math
+from typing import Any
 
+import numpy as np
 import pytest
 
 from server.devices.rig import RigInfo
-from server.model.cycles import CycleMetrics
+from server.model.cycles import CYCLE_FIELDS, CycleBatch, CycleMetrics
 from server.model.events import ControlAction, StateChange, TripEvent, event_json, parse_event
 from server.model.messages import (
     MESSAGE,
@@ -162,3 +165,43 @@ def test_summary_figures() -> None:
     assert s.t_converge_s == pytest.approx(0.02 * 10)
     empty = RunRecord(run_id="e", spec=TestSpec(), started_at=1.0).summarise()
     assert empty.cycles == 0 and empty.amplitude_um is None
+
+
+def _run_stats_one_by_one(rows: list[CycleMetrics], tol: float = 0.01) -> tuple[Any, ...]:
+    """The run statistics by the per-cycle rule (the reference of the column code)."""
+    mu, film, peak, t_conv = [], [], 0.0, None
+    for r in rows:
+        if math.isfinite(r.friction_coefficient):
+            mu.append(r.friction_coefficient)
+        if math.isfinite(r.film_pct):
+            film.append(r.film_pct)
+        peak = max(peak, r.peak_voltage_v)
+        ok = r.target_um > 0 and abs(r.amplitude_um / r.target_um - 1.0) <= tol
+        t_conv = None if not ok else (r.t_s if t_conv is None else t_conv)
+    return len(rows), sum(mu), len(mu), sum(film), len(film), peak, t_conv
+
+
+def test_cycle_batches_keep_the_run_statistics_of_their_rows() -> None:
+    rng = np.random.default_rng(3)
+    n = 700
+    cols: dict[str, Any] = {f: rng.normal(1.0, 0.2, n) for f in CYCLE_FIELDS}
+    cols["index"] = np.arange(n)
+    cols["t_s"] = np.arange(n) * 0.02
+    cols["target_um"] = np.full(n, 100.0)
+    cols["amplitude_um"] = 100.0 + rng.choice([0.0, 0.5, 3.0], n, p=[0.6, 0.3, 0.1])
+    cols["amplitude_um"][-40:] = 100.2  # a final stretch in band
+    cols["friction_coefficient"][::7] = np.nan
+    cols["film_pct"][::5] = np.nan
+    whole = CycleBatch(cols)
+    rows = whole.rows()
+    assert len(whole) == n and whole[-1] == rows[-1] and list(whole)[3] == rows[3]
+    assert CycleBatch.from_rows(rows).columns["t_s"].tolist() == cols["t_s"].tolist()
+    run = RunRecord(run_id="r", spec=TestSpec(), started_at=0.0)
+    for a in range(0, n, 64):  # batches of the analyzer's sizes
+        run.add_cycles(CycleBatch({f: v[a : a + 64] for f, v in cols.items()}))
+    got = (run.n_cycles, run.mu_sum, run.mu_n, run.film_sum, run.film_n)
+    ref = _run_stats_one_by_one(rows)
+    assert got == pytest.approx(ref[:5], rel=1e-12)
+    assert (run.peak_voltage_v, run.t_converge_s) == (ref[5], ref[6])
+    assert run.t_converge_s is not None and run.t_converge_s <= 0.02 * (n - 40) + 1e-9
+    assert [c.index for c in run.cycles][-3:] == [n - 3, n - 2, n - 1]

@@ -397,7 +397,7 @@ def test_recorder_end_to_end(recorder: StorageRecorder) -> None:
         summary = json.loads(row.summary_json)
         assert summary["cycles"] == recorder.db.cycle_count(run_id) == len(run.cycles) > 90
         assert abs(summary["amplitude_um"] - 200.0) < 2.0
-        cycles = recorder.db.cycle_metrics(run_id)
+        cycles = recorder.db.cycle_batch(run_id)
         assert [c.index for c in cycles] == [c.index for c in run.cycles]
         assert cycles[-1].amplitude_um == pytest.approx(run.cycles[-1].amplitude_um)
         states = [(e.previous, e.state) for e in recorder.db.events(run_id) if e.type == "state"]

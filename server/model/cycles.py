@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass
-from typing import Annotated, Any
+from typing import Annotated, Any, overload
 
+import numpy as np
 from pydantic import BeforeValidator, WithJsonSchema
 
 
@@ -78,3 +79,78 @@ def cycle_metrics_from_rows(rows: Iterable[Sequence[Any]]) -> list[CycleMetrics]
         setattr_(m, "__dict__", dict(zip(_ALL_FIELDS, row, strict=True)))
         out.append(m)
     return out
+
+
+class CycleBatch(Sequence[CycleMetrics]):
+    """Consecutive cycles of a run as columns: ``index`` (int64) and every
+    :data:`CYCLE_FIELDS` (float64), all of one length, oldest first.
+
+    What the analyzer makes per block (225,000 cycles in an ISO run): the recorder, the
+    interlocks, the run's statistics and the conformance read the columns; the rows
+    (:class:`CycleMetrics`) are made only when asked for (a viewer's ``cycles`` message),
+    once, and the batch reads as the sequence of them."""
+
+    __slots__ = ("_rows", "columns")
+
+    def __init__(self, columns: Mapping[str, np.ndarray]) -> None:
+        n = len(columns["index"])
+        cols: dict[str, np.ndarray] = {"index": np.asarray(columns["index"], dtype=np.int64)}
+        for name in CYCLE_FIELDS:
+            a = np.asarray(columns[name], dtype=np.float64)
+            if a.shape != (n,):
+                raise ValueError(f"cycle column {name}: shape {a.shape}, expected ({n},)")
+            cols[name] = a
+        self.columns: Mapping[str, np.ndarray] = cols
+        self._rows: list[CycleMetrics] | None = None
+
+    @classmethod
+    def from_rows(cls, rows: Sequence[CycleMetrics]) -> CycleBatch:
+        """The batch of ``rows`` (a batch is returned as it is)."""
+        if isinstance(rows, CycleBatch):
+            return rows
+        table = np.array([[getattr(r, f) for f in _ALL_FIELDS] for r in rows], dtype=np.float64)
+        table = table.reshape(len(rows), len(_ALL_FIELDS))
+        batch = cls(dict(zip(_ALL_FIELDS, table.T, strict=True)))
+        batch._rows = list(rows)
+        return batch
+
+    @classmethod
+    def concat(cls, batches: Sequence[CycleBatch]) -> CycleBatch:
+        """One batch of consecutive batches."""
+        if len(batches) == 1:
+            return batches[0]
+        if not batches:
+            return cls({f: np.zeros(0) for f in _ALL_FIELDS})
+        return cls({f: np.concatenate([b.columns[f] for b in batches]) for f in _ALL_FIELDS})
+
+    def rows(self) -> list[CycleMetrics]:
+        """The cycles as CycleMetrics (made on the first call, then kept)."""
+        if self._rows is None:
+            lists = [self.columns[f].tolist() for f in _ALL_FIELDS]
+            self._rows = cycle_metrics_from_rows(zip(*lists, strict=True))
+        return self._rows
+
+    def tail(self, n: int) -> CycleBatch:
+        """The last ``n`` cycles (all of them when there are fewer)."""
+        if n >= len(self):
+            return self
+        return CycleBatch({f: a[len(self) - n :] for f, a in self.columns.items()})
+
+    def __len__(self) -> int:
+        return int(self.columns["index"].shape[0])
+
+    @overload
+    def __getitem__(self, i: int) -> CycleMetrics: ...
+    @overload
+    def __getitem__(self, i: slice) -> list[CycleMetrics]: ...
+    def __getitem__(self, i: int | slice) -> CycleMetrics | list[CycleMetrics]:
+        if isinstance(i, int) and self._rows is None:
+            k = range(len(self))[i]
+            return cycle_metrics_from_rows([[self.columns[f][k].item() for f in _ALL_FIELDS]])[0]
+        return self.rows()[i]
+
+    def __iter__(self) -> Iterator[CycleMetrics]:
+        return iter(self.rows())
+
+    def __repr__(self) -> str:
+        return f"CycleBatch({len(self)} cycles)"

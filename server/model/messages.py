@@ -7,12 +7,13 @@ serialised once for all clients. :data:`MESSAGE` parses any of them (the tests' 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, Field, TypeAdapter
+from pydantic import BaseModel, Field, TypeAdapter, field_serializer
 
 from server.devices.rig import RigHealth, RigInfo
-from server.model.cycles import CycleMetrics
+from server.model.cycles import CycleBatch, CycleMetrics
 from server.model.queue import QueueSnapshot
 from server.model.states import RunState
 from server.model.summary import RunSummary
@@ -115,6 +116,18 @@ class Cycles(_Msg):
     type: Literal["cycles"] = "cycles"
     run_id: str
     metrics: list[CycleMetrics]
+
+    @classmethod
+    def of(cls, run_id: str, batch: CycleBatch) -> Cycles:
+        """The message of the analyzer's ``batch``, unvalidated (its rows are CycleMetrics by
+        construction): ``metrics`` is the batch itself, a sequence whose rows are made when
+        read or sent, so a publisher that drops the message (``hfrr batch``) never makes
+        them. The server's publisher turns it into a list before merging."""
+        return cls.model_construct(run_id=run_id, metrics=batch)  # type: ignore[arg-type]
+
+    @field_serializer("metrics")
+    def _metrics_list(self, metrics: Sequence[CycleMetrics]) -> list[CycleMetrics]:
+        return metrics if isinstance(metrics, list) else list(metrics)
 
 
 class TripMsg(_Msg):

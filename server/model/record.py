@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import math
 import secrets
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 
-from server.model.cycles import CycleMetrics
+import numpy as np
+
+from server.model.cycles import CycleBatch, CycleMetrics
 from server.model.messages import RunInfo
 from server.model.states import RunState
 from server.model.summary import RunSummary, summarise
@@ -40,8 +43,8 @@ class RunRecord:
     by: str | None = None
     elapsed_s: float = 0.0
     samples: int = 0
-    #: the most recent cycles (at most MAX_CYCLES_KEPT); totals below cover the whole run
-    cycles: list[CycleMetrics] = field(default_factory=list)
+    #: the most recent cycles' batches (see ``cycles``); totals below cover the whole run
+    _recent: list[CycleBatch] = field(default_factory=list, repr=False)
     n_cycles: int = 0
     peak_voltage_v: float = 0.0
     t_converge_s: float | None = None
@@ -57,26 +60,40 @@ class RunRecord:
     #: summary figures the worker adds at the end (bath, ambient, heating, simulated scar)
     figures: dict[str, float | None] = field(default_factory=dict)
 
-    def add_cycles(self, rows: list[CycleMetrics], tol: float = 0.01) -> None:
+    def add_cycles(self, rows: Sequence[CycleMetrics], tol: float = 0.01) -> None:
         """Keep the recent cycles and the whole-run statistics: count, peak voltage, and the
         start of the final stretch within +-tol of the target (the convergence time)."""
-        for r in rows:
-            self.n_cycles += 1
-            if math.isfinite(r.friction_coefficient):
-                self.mu_sum += r.friction_coefficient
-                self.mu_n += 1
-            if math.isfinite(r.film_pct):
-                self.film_sum += r.film_pct
-                self.film_n += 1
-            self.peak_voltage_v = max(self.peak_voltage_v, r.peak_voltage_v)
-            ok = r.target_um > 0 and abs(r.amplitude_um / r.target_um - 1.0) <= tol
-            if not ok:
-                self.t_converge_s = None
-            elif self.t_converge_s is None:
-                self.t_converge_s = r.t_s
-        self.cycles.extend(rows)
-        if len(self.cycles) > MAX_CYCLES_KEPT:
-            del self.cycles[: len(self.cycles) - MAX_CYCLES_KEPT]
+        batch = CycleBatch.from_rows(rows)
+        n = len(batch)
+        if n == 0:
+            return
+        c = batch.columns
+        self.n_cycles += n
+        for name, total, count in (
+            ("friction_coefficient", "mu_sum", "mu_n"),
+            ("film_pct", "film_sum", "film_n"),
+        ):
+            v = c[name][np.isfinite(c[name])]
+            setattr(self, total, getattr(self, total) + float(v.sum()))
+            setattr(self, count, getattr(self, count) + int(v.size))
+        self.peak_voltage_v = max(self.peak_voltage_v, float(np.max(c["peak_voltage_v"])))
+        target = c["target_um"]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ok = (target > 0) & (np.abs(c["amplitude_um"] / target - 1.0) <= tol)
+        bad = np.flatnonzero(~ok)
+        if bad.size:  # the stretch starts after the last cycle out of band (None: it is last)
+            self.t_converge_s = float(c["t_s"][bad[-1] + 1]) if bad[-1] + 1 < n else None
+        elif self.t_converge_s is None:
+            self.t_converge_s = float(c["t_s"][0])
+        self._recent.append(batch.tail(MAX_CYCLES_KEPT))
+        kept = sum(len(b) for b in self._recent)
+        while kept - len(self._recent[0]) >= MAX_CYCLES_KEPT:
+            kept -= len(self._recent.pop(0))
+
+    @property
+    def cycles(self) -> list[CycleMetrics]:
+        """The most recent cycles (at least the last MAX_CYCLES_KEPT, when the run has them)."""
+        return [m for b in self._recent for m in b]
 
     def summarise(self, last_s: float = 0.5) -> RunSummary:
         """Steady figures over the last ``last_s`` s and the whole-run statistics."""

@@ -20,7 +20,7 @@ import numpy as np
 
 from server.devices.rig import FILM_THRESHOLD_V, SampleBlock
 from server.metrics import N_HARMONICS, harmonic_basis
-from server.model.cycles import CycleMetrics, cycle_metrics_from_rows
+from server.model.cycles import CycleBatch, CycleMetrics
 from server.runs import cycle_kernel as ck
 
 #: Buffer rows (server.runs.cycle_kernel.ROW_*) by column name.
@@ -34,7 +34,7 @@ _COLUMNS = (
     "contact_potential_v",
 )
 
-__all__ = ["CycleAnalyzer", "CycleMetrics"]
+__all__ = ["CycleAnalyzer", "CycleBatch", "CycleMetrics"]
 
 
 class CycleAnalyzer:
@@ -99,11 +99,12 @@ class CycleAnalyzer:
         ck.append(self._buf, used, *(block.columns[name] for name in _COLUMNS))
         self._n = used + n
 
-    def feed(self, block: SampleBlock) -> list[CycleMetrics]:
+    def feed(self, block: SampleBlock) -> CycleBatch:
+        """The cycles that ``block`` completes (none: an empty batch)."""
         if block.slow:
             self.feed_slow(block.slow)
         if block.n == 0:
-            return []
+            return _EMPTY
         self._append(block)
         buf, n = self._buf, self._n
         first = self.t0 + self.index * self.cycle_s - 0.5 * self.period_s
@@ -134,39 +135,40 @@ class CycleAnalyzer:
             self._add_pinv(-m - 1)
         if m == 0:
             self._n = n - start
-            return []
-        rows = self._out[:m].tolist()
-        self._n = n - int(rows[-1][ck.C_STOP])
-        out = self._metrics(rows)
+            return _EMPTY
+        out = self._out[:m]
+        self._n = n - int(out[-1, ck.C_STOP])
+        batch = self._batch(out)
         self.index += m
-        self.skipped += m - len(out)
-        return out
+        self.skipped += m - len(batch)
+        return batch
 
-    def _metrics(self, rows: list[list[float]]) -> list[CycleMetrics]:
-        """CycleMetrics of the usable cycles among the kernel's output rows."""
-        used = [(i, r) for i, r in enumerate(rows) if r[ck.C_USABLE]]
-        if not used:
-            return []
-        if self._slow_t.size:
-            ends = np.array([r[ck.C_END] for _, r in used])
-            temps = self._temperature_at(ends).tolist()
-        else:
-            temps = [math.nan] * len(used)
-        first, t0 = self.index, self.t0
-        return cycle_metrics_from_rows(
-            (
-                first + i,
-                round(r[ck.C_END] - t0, 9),
-                r[ck.C_AMP] * 1e6,
-                r[ck.C_TARGET] * 1e6,
-                r[ck.C_DC] * 1e6,
-                r[ck.C_THD],
-                r[ck.C_FRICTION],
-                r[ck.C_MU],
-                r[ck.C_FN],
-                r[ck.C_PEAK_V],
-                r[ck.C_FILM],
-                temp,
-            )
-            for (i, r), temp in zip(used, temps, strict=True)
+    def _batch(self, out: np.ndarray) -> CycleBatch:
+        """The usable cycles among the kernel's output rows, as columns."""
+        used = np.flatnonzero(out[:, ck.C_USABLE] != 0.0)
+        if used.size == 0:
+            return _EMPTY
+        r = out[used]
+        ends = r[:, ck.C_END]
+        temps = self._temperature_at(ends) if self._slow_t.size else np.full(used.size, math.nan)
+        t0 = self.t0
+        return CycleBatch(
+            {
+                "index": self.index + used,
+                # Python's round (correctly rounded), as the values always were
+                "t_s": np.array([round(e - t0, 9) for e in ends.tolist()]),
+                "amplitude_um": r[:, ck.C_AMP] * 1e6,
+                "target_um": r[:, ck.C_TARGET] * 1e6,
+                "offset_um": r[:, ck.C_DC] * 1e6,
+                "thd": r[:, ck.C_THD],
+                "friction_mean_n": r[:, ck.C_FRICTION],
+                "friction_coefficient": r[:, ck.C_MU],
+                "normal_force_n": r[:, ck.C_FN],
+                "peak_voltage_v": r[:, ck.C_PEAK_V],
+                "film_pct": r[:, ck.C_FILM],
+                "fluid_temperature_c": temps,
+            }
         )
+
+
+_EMPTY = CycleBatch.concat([])

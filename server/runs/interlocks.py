@@ -8,12 +8,13 @@ sample time, so they behave the same at any simulation speed.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from server.devices.rig import RigHealth, SampleBlock
-from server.model.cycles import CycleMetrics
+from server.model.cycles import CycleBatch, CycleMetrics
 from server.model.values import Values
 from server.spec import InterlockLimits, TestSpec
 
@@ -121,7 +122,7 @@ class Interlocks:
             )
         return None
 
-    def check_cycles(self, rows: list[CycleMetrics]) -> Trip | None:
+    def check_cycles(self, rows: Sequence[CycleMetrics]) -> Trip | None:
         """Friction cut-offs on the per-cycle friction coefficient, after ramp + settle.
 
         ``friction_mu_spike``: trip on the first cycle above it. ``friction_mu_limit``: trip
@@ -131,6 +132,14 @@ class Interlocks:
         if lim.friction_mu_limit is None and lim.friction_mu_spike is None:
             return None
         settle_end = self.spec.ramp_s + lim.settle_s
+        c = CycleBatch.from_rows(rows).columns
+        mu_all = c["friction_coefficient"]
+        judged = (c["t_s"] >= settle_end) & np.isfinite(mu_all)
+        cut = min(x for x in (lim.friction_mu_limit, lim.friction_mu_spike) if x is not None)
+        if not np.any(judged & (mu_all > cut)):  # the common case, without a row object
+            if judged.any():
+                self._mu_since = None
+            return None
         for r in rows:
             if r.t_s < settle_end or not math.isfinite(r.friction_coefficient):
                 continue

@@ -26,7 +26,7 @@ from pydantic import BaseModel
 from server.devices.rig import Rig, RigError, RigInfo, SampleBlock
 from server.devices.sim.thermal import ThermalParams
 from server.devices.sim.tribology import AmbientParams
-from server.model.cycles import CycleMetrics
+from server.model.cycles import CycleBatch, CycleMetrics
 from server.model.errors import Busy, Latched, StorageError
 from server.model.events import (
     Action,
@@ -72,7 +72,7 @@ class RunRecorder(Protocol):
 
     def samples(self, run: RunRecord, block: SampleBlock) -> None: ...
 
-    def cycles(self, run: RunRecord, rows: list[CycleMetrics]) -> None: ...
+    def cycles(self, run: RunRecord, rows: CycleBatch) -> None: ...
 
     def event(self, run: RunRecord | None, event: Event) -> None: ...
 
@@ -93,7 +93,7 @@ class NullRecorder:
     def samples(self, run: RunRecord, block: SampleBlock) -> None:
         return None
 
-    def cycles(self, run: RunRecord, rows: list[CycleMetrics]) -> None:
+    def cycles(self, run: RunRecord, rows: CycleBatch) -> None:
         return None
 
     def event(self, run: RunRecord | None, event: Event) -> None:
@@ -513,14 +513,14 @@ class RigService:
             run.samples += block.n
             run.elapsed_s = float(block.columns["t_s"][-1]) - run.t_start_s
             self.recorder.samples(run, block)
-            rows = self._cycles.feed(block)
-            if rows:
-                run.add_cycles(rows)
-                self.recorder.cycles(run, rows)
+            batch = self._cycles.feed(block)
+            if batch:
+                run.add_cycles(batch)
+                self.recorder.cycles(run, batch)
                 with self._lock:
-                    self.latest = rows[-1]
-                self.publish(Cycles(run_id=run.run_id, metrics=rows))
-            trip = self._interlocks.check(block) or self._interlocks.check_cycles(rows)
+                    self.latest = batch[-1]
+                self.publish(Cycles.of(run.run_id, batch))
+            trip = self._interlocks.check(block) or self._interlocks.check_cycles(batch)
             if trip is not None:
                 self.rig.stop()
                 self._trip(trip)

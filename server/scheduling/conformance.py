@@ -16,9 +16,11 @@ and the lab RH (judged against the recipe's ``min_lab_rh_pct`` when it has one).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
-from server.model.cycles import CycleMetrics
+from server.model.cycles import CycleBatch, CycleMetrics
 from server.recipes import (
     ConformanceReport,
     ParameterConformance,
@@ -30,7 +32,7 @@ from server.spec import Checklist, TestSpec
 
 
 def run_conformance(
-    spec: TestSpec, cycles: list[CycleMetrics], recipes: dict[str, Recipe] | None = None
+    spec: TestSpec, cycles: Sequence[CycleMetrics], recipes: dict[str, Recipe] | None = None
 ) -> ConformanceReport | None:
     """Conformance report, or None when the run has no (known) recipe."""
     if spec.recipe is None:
@@ -43,13 +45,14 @@ def run_conformance(
     if index >= len(recipe.conditions):
         return None
     cond = recipe.conditions[index]
-    t = np.array([c.t_s for c in cycles], dtype=float)
+    cols = CycleBatch.from_rows(cycles).columns
+    t = cols["t_s"]
     values = {
-        "amplitude_um": np.array([c.amplitude_um for c in cycles], dtype=float),
-        "normal_force_n": np.array([c.normal_force_n for c in cycles], dtype=float),
+        "amplitude_um": cols["amplitude_um"],
+        "normal_force_n": cols["normal_force_n"],
         "frequency_hz": np.full(t.size, spec.frequency_hz),
     }
-    temp = np.array([c.fluid_temperature_c for c in cycles], dtype=float)
+    temp = cols["fluid_temperature_c"]
     if temp.size and np.all(np.isfinite(temp)):
         values["fluid_temperature_c"] = temp
     setup = {}

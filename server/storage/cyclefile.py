@@ -14,14 +14,13 @@ table and are read from there (:class:`server.storage.db.RunDatabase`).
 from __future__ import annotations
 
 import math
-import operator
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from server.model.cycles import CYCLE_FIELDS, CycleMetrics, cycle_metrics_from_rows
+from server.model.cycles import CYCLE_FIELDS, CycleBatch, CycleMetrics
 from server.storage.rawfile import RawColumn, RawFormatError, RawReader
 
 #: A run's cycles file: ``runs/<run_id>.cycles.hfrr`` beside its raw sample file.
@@ -48,16 +47,24 @@ def cycle_columns() -> list[RawColumn]:
     return [RawColumn("idx", "<i8", "")] + [RawColumn(n, "<f8", _unit(n)) for n in CYCLE_FIELDS]
 
 
-_ROW = operator.attrgetter(*NAMES_OF_FIELDS)
+def file_columns(batch: CycleBatch) -> dict[str, np.ndarray]:
+    """A batch as the file's columns (``idx`` int64, the rest float64)."""
+    return {
+        name: np.ascontiguousarray(batch.columns[field])
+        for name, field in zip(NAMES, NAMES_OF_FIELDS, strict=True)
+    }
+
+
+def batch_of(cols: dict[str, np.ndarray]) -> CycleBatch:
+    """The file's columns as a batch (NaN stays NaN)."""
+    return CycleBatch(
+        {field: cols[name] for name, field in zip(NAMES, NAMES_OF_FIELDS, strict=True)}
+    )
 
 
 def to_arrays(rows: Sequence[CycleMetrics]) -> dict[str, np.ndarray]:
-    """Cycles as columns (``idx`` int64, the rest float64)."""
-    table = np.array([_ROW(r) for r in rows], dtype=np.float64).reshape(len(rows), len(NAMES))
-    out = {"idx": table[:, 0].astype(np.int64)}
-    for k, name in enumerate(CYCLE_FIELDS, start=1):
-        out[name] = np.ascontiguousarray(table[:, k])
-    return out
+    """Cycles as the file's columns."""
+    return file_columns(CycleBatch.from_rows(rows))
 
 
 def empty() -> dict[str, np.ndarray]:
@@ -119,8 +126,7 @@ def count_and_last(path: Path) -> tuple[int, int | None]:
 
 def to_metrics(cols: dict[str, np.ndarray]) -> list[CycleMetrics]:
     """Columns back to CycleMetrics (NaN stays NaN)."""
-    lists = [cols[n].tolist() for n in NAMES]
-    return cycle_metrics_from_rows(zip(*lists, strict=True))
+    return batch_of(cols).rows()
 
 
 def second_means(cols: dict[str, np.ndarray], run_id: str) -> list[dict[str, Any]]:

@@ -30,7 +30,7 @@ from sqlalchemy import (
 )
 from sqlalchemy.engine import Row
 
-from server.model.cycles import CYCLE_FIELDS, CycleMetrics
+from server.model.cycles import CYCLE_FIELDS, CycleBatch, CycleMetrics
 from server.model.events import Event, event_json, parse_event
 from server.storage import cyclefile, schema
 from server.storage.migrations import migrate
@@ -263,9 +263,9 @@ class RunDatabase:
             for r in zip(*lists, strict=True)
         ]
 
-    def cycle_metrics(self, run_id: str) -> list[CycleMetrics]:
+    def cycle_batch(self, run_id: str) -> CycleBatch:
         """Every stored cycle of a run (conformance at its end, a recovered run's summary)."""
-        return cyclefile.to_metrics(self.cycle_arrays(run_id))
+        return cyclefile.batch_of(self.cycle_arrays(run_id))
 
     def cycle_seconds(self, run_id: str) -> list[Row[Any]]:
         """The run's per-second cycle means (``second``, ``n``, ``first_idx``, metrics)."""

@@ -41,7 +41,7 @@ from sqlalchemy import Connection
 from server import __version__
 from server.config import Settings
 from server.devices.rig import SampleBlock
-from server.model.cycles import CycleMetrics
+from server.model.cycles import CycleBatch
 from server.model.errors import StorageError
 from server.model.events import (
     ControlAction,
@@ -64,7 +64,7 @@ from server.storage.budget import (
     check_free_space,
     expected_bytes,
 )
-from server.storage.cyclefile import CYCLES_SUFFIX, read_cycles, second_means, to_metrics
+from server.storage.cyclefile import CYCLES_SUFFIX, batch_of, read_cycles, second_means
 from server.storage.db import RunColumns, RunDatabase, default_url, dumps
 from server.storage.memory import limit_arenas, release_free_memory
 from server.storage.queue_store import SqlQueueStore
@@ -96,7 +96,7 @@ __all__ = [
 ]
 
 #: Recipe conformance of a finished run from all its stored cycles (None: no recipe).
-Conformance = Callable[[TestSpec, list[CycleMetrics]], ConformanceReport | None]
+Conformance = Callable[[TestSpec, CycleBatch], ConformanceReport | None]
 
 
 class _FreeSpace(Protocol):
@@ -207,10 +207,10 @@ class StorageRecorder:
         else:
             self._q.put(("samples", run.run_id, block))
 
-    def cycles(self, run: RunRecord, rows: list[CycleMetrics]) -> None:
+    def cycles(self, run: RunRecord, rows: CycleBatch) -> None:
         if self._closed or not rows:
             return
-        self._q.put(("cycles", run.run_id, list(rows)))
+        self._q.put(("cycles", run.run_id, CycleBatch.from_rows(rows)))
 
     def event(self, run: RunRecord | None, event: Event) -> None:
         """Log an event: tied to its own ``run_id`` if it names one, else to ``run`` while
@@ -335,7 +335,7 @@ class StorageRecorder:
         elif kind == "cycles":
             o = self._open.get(msg[1])
             if o is not None:
-                o.pending_cycles.extend(msg[2])
+                o.pending_cycles.append(msg[2])
         elif kind == "event":
             _, run_id, ev = msg
             self._events.append((run_id, ev))
@@ -552,9 +552,9 @@ class StorageRecorder:
         if snap.spec.recipe is None or self.conformance is None:
             return
         try:
-            rows = to_metrics(cols) if cols is not None else self.db.cycle_metrics(snap.run_id)
-            report = self.conformance(snap.spec, rows)
-            del rows
+            batch = batch_of(cols) if cols is not None else self.db.cycle_batch(snap.run_id)
+            report = self.conformance(snap.spec, batch)
+            del batch
         except Exception:
             log.exception("conformance of %s failed", snap.run_id)
             return

@@ -12,7 +12,7 @@ from server.model.record import RunRecord
 from server.model.states import ACTIVE, RunState, recovered
 from server.model.summary import RunSummary
 from server.spec import TestSpec
-from server.storage.cyclefile import second_means, to_metrics
+from server.storage.cyclefile import batch_of, second_means
 from server.storage.db import RunDatabase
 from server.storage.rawfile import RawFormatError, RawReader
 from server.storage.slow import fill_summary
@@ -66,7 +66,7 @@ def recover_interrupted(db: RunDatabase, data_dir: Path, rig_id: str = "") -> li
         slow_size = slow.stat().st_size if slow is not None and slow.exists() else 0
         cyc = db.cycles_file(row.id)
         cols = db.cycle_arrays(row.id)
-        cycles = to_metrics(cols)
+        cycles = batch_of(cols)
         try:
             rec = RunRecord(
                 run_id=row.id,

@@ -13,14 +13,14 @@ import numpy as np
 
 from server import __version__
 from server.devices.rig import SAMPLE_COLUMNS, SLOW_COLUMNS, SampleBlock
-from server.model.cycles import CycleMetrics
+from server.model.cycles import CycleBatch
 from server.model.record import RunRecord
 from server.model.states import RunState
 from server.model.summary import RunSummary
 from server.model.values import Values
 from server.spec import TestSpec
 from server.storage.budget import SAMPLE_RATE_HZ
-from server.storage.cyclefile import cycle_columns, to_arrays
+from server.storage.cyclefile import cycle_columns, file_columns
 from server.storage.rawfile import RawColumn, RawWriter, sample_column
 
 #: Nominal rate of the slow channels, Hz (docs/storage.md).
@@ -120,7 +120,7 @@ class OpenRun:
     slow: RawWriter | None = None
     cycles_path: Path | None = None
     cyc: RawWriter | None = None
-    pending_cycles: list[CycleMetrics] = field(default_factory=list)
+    pending_cycles: list[CycleBatch] = field(default_factory=list)
     pending: list[SampleBlock] = field(default_factory=list)
     pending_rows: int = 0
     pending_since: float = 0.0
@@ -202,14 +202,15 @@ class OpenRun:
     def write_cycles(self) -> str | None:
         """Append the pending cycles to the cycles file as one chunk; an error message or
         None (the run's files then count as failed, as for the samples)."""
-        rows, self.pending_cycles = self.pending_cycles, []
-        if not rows or self.failed is not None or self.cycles_path is None:
+        batches, self.pending_cycles = self.pending_cycles, []
+        if not batches or self.failed is not None or self.cycles_path is None:
             return None
+        cols = file_columns(CycleBatch.concat(batches))
         try:
             if self.cyc is None:
                 header = {**self._header(), "stream": "cycles"}
                 self.cyc = RawWriter(self.cycles_path, cycle_columns(), header)
-            self.cyc.append(rows[0].index, to_arrays(rows))
+            self.cyc.append(int(cols["idx"][0]), cols)
             self.dirty = True
         except OSError as exc:
             return self.fail(f"cycles file {self.cycles_path.name}: {exc}")
