@@ -187,3 +187,20 @@ def test_library_lists_named_fluids_with_descriptions() -> None:
     assert names == sorted(names)
     assert {"reference-high", "reference-low", "ulsd", "ulsd-additive"} <= set(names)
     assert all(f.description and f.title for f in fluids)
+
+
+def test_film_states_at_samples_match_a_binary_search_per_sample() -> None:
+    """The compiled merge walk gives the segment state of every sample instant."""
+    from server.devices.sim.film_kernel import states_at_samples
+
+    rng = np.random.default_rng(5)
+    for trial in range(200):
+        film = TelegraphFilm(np.random.default_rng(trial), correlation_s=10 ** rng.uniform(-4, -1))
+        theta, duration = rng.uniform(0.01, 0.99), rng.uniform(0.001, 3.0)
+        n = int(rng.integers(1, 30000))
+        _, edges, states = film._segments(duration, theta)
+        t = (np.arange(n) + 0.5) * (duration / n)
+        want = states[np.searchsorted(edges, t, side="right") - 1]
+        got = np.zeros(n, dtype=bool)
+        states_at_samples(edges, states, duration, got)
+        assert np.array_equal(got, want), trial

@@ -16,7 +16,15 @@ import numpy as np
 from server.devices.rig import RigHealth, SampleBlock
 from server.model.cycles import CycleBatch, CycleMetrics
 from server.model.values import Values
+from server.runs import interlock_kernel as ik
 from server.spec import InterlockLimits, TestSpec
+
+#: The columns checked for non-finite values, in order, and their slots in the scan.
+_FINITE_SLOTS = (
+    ("position_m", ik.NF_POSITION),
+    ("voltage_v", ik.NF_VOLTAGE),
+    ("amplitude_m", ik.NF_AMPLITUDE),
+)
 
 
 @dataclass(frozen=True)
@@ -38,6 +46,7 @@ class Interlocks:
         self._sat_since: float | None = None
         self._band_since: float | None = None
         self._mu_since: float | None = None
+        self._found = np.empty(ik.SLOTS, dtype=np.int64)
 
     @staticmethod
     def arm(spec: TestSpec, health: RigHealth, bus_voltage_v: float) -> Trip | None:
@@ -59,17 +68,28 @@ class Interlocks:
         c = block.columns
         if block.trip is not None:
             return Trip(block.trip, dict(block.trip_values))
-        for name in ("position_m", "voltage_v", "amplitude_m"):
-            arr = c[name]
-            if not np.all(np.isfinite(arr)):
-                bad = int(np.flatnonzero(~np.isfinite(arr))[0])
-                return Trip("non_finite", {"column": name, "t_s": float(c["t_s"][bad])})
         t = c["t_s"]
         x = c["position_m"]
         limit_m = self.lim.travel_limit_um * 1e-6
-        over = np.flatnonzero(np.abs(x) > limit_m)
-        if over.size:
-            j = int(over[0])
+        settle_end = self.t_start_s + self.spec.ramp_s + self.lim.settle_s
+        found = self._found
+        ik.scan(
+            t,
+            x,
+            c["voltage_v"],
+            c["amplitude_m"],
+            c["target_m"],
+            limit_m,
+            0.999 * self.bus_voltage_v,
+            self.lim.amplitude_band_pct / 100.0,
+            settle_end,
+            found,
+        )
+        for name, slot in _FINITE_SLOTS:
+            if found[slot] >= 0:
+                return Trip("non_finite", {"column": name, "t_s": float(t[found[slot]])})
+        if found[ik.OVER_TRAVEL] >= 0:
+            j = int(found[ik.OVER_TRAVEL])
             return Trip(
                 "travel",
                 {
@@ -78,13 +98,16 @@ class Interlocks:
                     "t_s": float(t[j]),
                 },
             )
-        trip = self._dwell_voltage(t, c["voltage_v"])
+        trip = self._dwell_voltage(t, int(found[ik.LAST_UNSATURATED]))
         if trip is not None:
             return trip
-        return self._dwell_band(t, c["amplitude_m"], c["target_m"])
+        if t[-1] < settle_end:
+            self._band_since = None
+            return None
+        return self._dwell_band(t, c["amplitude_m"], c["target_m"], int(found[ik.LAST_INSIDE]))
 
-    def _dwell_voltage(self, t: np.ndarray, u: np.ndarray) -> Trip | None:
-        start, end = _dwell(np.abs(u) >= 0.999 * self.bus_voltage_v, t, self._sat_since)
+    def _dwell_voltage(self, t: np.ndarray, last_unsaturated: int) -> Trip | None:
+        start, end = _dwell(last_unsaturated, t, self._sat_since)
         self._sat_since = start
         if start is not None and end is not None and end - start > self.lim.voltage_dwell_s:
             return Trip(
@@ -98,16 +121,10 @@ class Interlocks:
             )
         return None
 
-    def _dwell_band(self, t: np.ndarray, amp: np.ndarray, target: np.ndarray) -> Trip | None:
-        settle_end = self.t_start_s + self.spec.ramp_s + self.lim.settle_s
-        if t[-1] < settle_end:
-            self._band_since = None
-            return None
-        band = self.lim.amplitude_band_pct / 100.0
-        with np.errstate(divide="ignore", invalid="ignore"):
-            rel = np.where(target > 0, amp / target - 1.0, 0.0)
-        outside = (np.abs(rel) > band) & (t >= settle_end)
-        start, end = _dwell(outside, t, self._band_since)
+    def _dwell_band(
+        self, t: np.ndarray, amp: np.ndarray, target: np.ndarray, last_inside: int
+    ) -> Trip | None:
+        start, end = _dwell(last_inside, t, self._band_since)
         self._band_since = start
         if start is not None and end is not None and end - start > self.lim.amplitude_dwell_s:
             return Trip(
@@ -182,17 +199,15 @@ def link_timeout(limits: InterlockLimits, silent_for_s: float) -> Trip | None:
 
 
 def _dwell(
-    flag: np.ndarray, t: np.ndarray, since: float | None
+    last_false: int, t: np.ndarray, since: float | None
 ) -> tuple[float | None, float | None]:
-    """Track a condition across blocks: (time it became continuously true, time of last sample).
-
-    Returns (None, None) when the condition is false at the block's end.
-    """
-    if not flag[-1]:
+    """Track a condition across blocks from the block's last sample where it is false
+    (-1: none): (time it became continuously true, time of last sample), or (None, None)
+    when it is false at the block's end."""
+    if last_false == t.shape[0] - 1:
         return None, None
-    false_idx = np.flatnonzero(~flag)
-    if false_idx.size:
-        start = float(t[false_idx[-1] + 1])
+    if last_false >= 0:
+        start = float(t[last_false + 1])
     else:
         start = since if since is not None else float(t[0])
     return start, float(t[-1])

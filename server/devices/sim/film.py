@@ -84,8 +84,9 @@ class TelegraphFilm:
         shares = (at[1:] - at[:-1]) / window_s
         samples = np.zeros(n_samples, dtype=bool)
         if n_samples > 0:
-            t = (np.arange(n_samples) + 0.5) * (duration_s / n_samples)
-            samples = states[np.searchsorted(edges, t, side="right") - 1]
+            from server.devices.sim.film_kernel import states_at_samples  # numba: when used
+
+            states_at_samples(edges, states, duration_s, samples)
         end = int(np.searchsorted(edges, duration_s, side="right")) - 1
         self.is_open = bool(states[min(end, len(states) - 1)])
         return np.clip(shares, 0.0, 1.0), samples

@@ -11,8 +11,8 @@ returns the slow rows (``server.devices.rig.SLOW_COLUMNS``, one per full 0.1 s p
 bench clock) that fell due in the step, the contact friction coefficient over the step, and
 the contact potential of each of the block's ``n_samples`` fast samples. The simulated rig
 and the DSP emulator both call it, so the two paths give the same temperature series.
-Numba-free; parameters and sources: ``docs/model.md`` ("Bath temperature", "Contact, film
-and wear", "Lab air").
+The film's sample states are compiled (:mod:`server.devices.sim.film_kernel`); parameters
+and sources: ``docs/model.md`` ("Bath temperature", "Contact, film and wear", "Lab air").
 """
 
 from __future__ import annotations
