@@ -83,6 +83,8 @@ class Controller:
         w0 = 2.0 * math.pi * frequency_hz
         cp[lay.CP_OMEGA0] = w0
         cp[lay.CP_PR_WD] = 2.0 / period_s * math.sin(w0 * period_s / 2.0)
+        cp[lay.CP_COS_WT] = math.cos(w0 * period_s)
+        cp[lay.CP_SIN_WT] = math.sin(w0 * period_s)
         self._fill_gains(cp)
         self.cp = cp
         self.cs = np.zeros(lay.CS_SIZE)

@@ -40,7 +40,9 @@ CP_ANTIWINDUP = 16  # 1 = clamp integrators at the bus, 0 = plain integrators
 CP_T0 = 17  # time at which the test (ramp, reference phase) started, s
 CP_COS_WT0 = 18  # cos(w t0), so the reference phase starts at the test start
 CP_SIN_WT0 = 19
-CP_SIZE = 20
+CP_COS_WT = 20  # cos(w T): the drive phase's rotation per sample
+CP_SIN_WT = 21
+CP_SIZE = 22
 
 # Controller state vector.
 CS_I1 = 0  # PI position integrator / DAC amplitude integrator
@@ -49,7 +51,10 @@ CS_R1 = 2  # PR resonator state 1
 CS_R2 = 3  # PR resonator state 2
 CS_U = 4  # last commanded voltage, V
 CS_EA = 5  # last amplitude error (DAC) or position error (PI/PR), m
-CS_SIZE = 6
+CS_PHASE_K1 = 6  # 1 + the sample index of CS_COS / CS_SIN (0: none yet)
+CS_COS = 7  # cos(w t) of that sample
+CS_SIN = 8
+CS_SIZE = 9
 
 # Estimator state vector: running sums over the newest NWIN samples (rectangular).
 ES_R0 = 0

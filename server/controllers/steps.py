@@ -17,6 +17,7 @@ from numba import njit
 from server.controllers.layout import (
     CP_AMP_M,
     CP_ANTIWINDUP,
+    CP_COS_WT,
     CP_COS_WT0,
     CP_FREQ_HZ,
     CP_KI,
@@ -26,16 +27,20 @@ from server.controllers.layout import (
     CP_KPB,
     CP_PR_WD,
     CP_RAMP_S,
+    CP_SIN_WT,
     CP_SIN_WT0,
     CP_T,
     CP_T0,
     CP_V_OPEN,
     CP_VBUS,
+    CS_COS,
     CS_EA,
     CS_I1,
     CS_I2,
+    CS_PHASE_K1,
     CS_R1,
     CS_R2,
+    CS_SIN,
     CS_U,
     KIND_DAC,
     KIND_OPEN_LOOP,
@@ -142,6 +147,39 @@ def dac_step(
     return ua * s_ref - ub
 
 
+#: The drive phase is computed exactly at every multiple of this many samples (a power of 2).
+PHASE_SYNC = 256
+
+
+@njit(cache=True, error_model="numpy")
+def drive_phase(cp: np.ndarray, cs: np.ndarray, k: int) -> tuple[float, float]:
+    """(cos, sin) of w t at sample index ``k`` (t = k T, w = 2 pi CP_FREQ_HZ), a function of
+    ``k`` alone: exact at every multiple of :data:`PHASE_SYNC`, and from there rotated by
+    w T per sample (two multiply-adds instead of a cos and a sin: a tenth of the kernel's
+    time per sample). A rotation adds at most ~1e-16 per step, so the phase is within
+    ~3e-14 of exact. The previous sample's phase is kept in ``cs`` (CS_PHASE_K1 ...)."""
+    rot_c = cp[CP_COS_WT]
+    rot_s = cp[CP_SIN_WT]
+    m = k % PHASE_SYNC
+    if m != 0 and cs[CS_PHASE_K1] == k:  # the phase of sample k - 1 is kept
+        c0 = cs[CS_COS]
+        s0 = cs[CS_SIN]
+        c1 = c0 * rot_c - s0 * rot_s
+        s1 = s0 * rot_c + c0 * rot_s
+    else:
+        wt = 2.0 * math.pi * cp[CP_FREQ_HZ] * ((k - m) * cp[CP_T])
+        c1 = math.cos(wt)
+        s1 = math.sin(wt)
+        for _ in range(m):
+            c0 = c1
+            c1 = c0 * rot_c - s1 * rot_s
+            s1 = s1 * rot_c + c0 * rot_s
+    cs[CS_PHASE_K1] = k + 1
+    cs[CS_COS] = c1
+    cs[CS_SIN] = s1
+    return c1, s1
+
+
 @njit(cache=True, error_model="numpy")
 def control_sample(
     cp: np.ndarray, cs: np.ndarray, es: np.ndarray, eb: np.ndarray, k: int, x: float
@@ -152,9 +190,7 @@ def control_sample(
     The estimator runs for every controller (DAC uses it; for the others it is a monitor).
     """
     t = k * cp[CP_T]
-    wt = 2.0 * math.pi * cp[CP_FREQ_HZ] * t
-    c1 = math.cos(wt)
-    s1 = math.sin(wt)
+    c1, s1 = drive_phase(cp, cs, k)
     amp, dc = sdft_update(cp, es, eb, k, x, c1, s1)
     ramp = ramp_factor(cp, t)
     a_ref = cp[CP_AMP_M] * ramp
