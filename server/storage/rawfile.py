@@ -58,8 +58,9 @@ CHUNK_HEADER_SIZE_V1 = _CHUNK_BODY_V1.size + _CHUNK_CRC.size  # 40 bytes
 #: Largest chunk the reader accepts (rows); larger means a corrupt header.
 MAX_CHUNK_ROWS = 1 << 22
 _MAX_HEADER_JSON = 1 << 20
-#: zstd level: 1 compresses the shuffled deltas within 10 % of 3-9, faster (docs/storage.md).
-ZSTD_LEVEL = 1
+#: zstd level: -1 (the first "fast" level) compresses the shuffled deltas of a driven ISO
+#: run within 5 % of level 1 and a third faster (docs/storage.md).
+ZSTD_LEVEL = -1
 #: Count standing for NaN in a quantised column.
 NAN_COUNT = -(2**31)
 #: Flag bytes of a column in a v2 chunk.
