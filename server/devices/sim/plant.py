@@ -35,7 +35,8 @@ PP_SHARE = 13  # contact share g of the bristle force at the reference load
 PP_INV_M = 14  # 1 / M, 1/kg
 PP_INV_L = 15  # 1 / L, 1/H
 PP_INV_VS = 16  # 1 / v_s, s/m
-PP_SIZE = 17
+PP_INV_FC = 17  # 1 / Fc, 1/N
+PP_SIZE = 18
 
 #: Beyond this |v| / v_s the Stribeck exponential is below 1e-15 of (Fs - Fc): skipped.
 STRIBECK_CUTOFF = 6.0
@@ -69,6 +70,7 @@ def plant_vector(params: PlantParams, split: LoadSplit | None = None) -> np.ndar
     pp[PP_INV_M] = 1.0 / params.M
     pp[PP_INV_L] = 1.0 / params.L
     pp[PP_INV_VS] = 1.0 / params.vs
+    pp[PP_INV_FC] = 1.0 / params.Fc
     return pp
 
 
@@ -99,7 +101,10 @@ def friction(pp: np.ndarray, lam: float, v: float, z: float) -> tuple[float, flo
     The bristle force lam (sigma0 z + sigma1 dz/dt) is what the contact and guide share;
     F_f adds the viscous sigma2 v.
     """
-    zd = v - pp[PP_S0] * abs(v) * z / stribeck(pp, v)
+    if pp[PP_SVS] == 2.0 and abs(v) * pp[PP_INV_VS] > STRIBECK_CUTOFF:
+        zd = v - pp[PP_S0] * abs(v) * z * pp[PP_INV_FC]  # S(v) = Fc there: no division
+    else:
+        zd = v - pp[PP_S0] * abs(v) * z / stribeck(pp, v)
     fb = lam * (pp[PP_S0] * z + pp[PP_S1] * zd)
     return zd, fb + pp[PP_S2] * v, fb
 
