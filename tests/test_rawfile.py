@@ -109,3 +109,23 @@ def test_torn_compressed_chunk_is_ignored(tmp_path: Path) -> None:
     with RawReader(path) as r:
         assert r.count() == 4000 and r.torn_reason == "payload beyond the end of the file"
     assert read_all(path)["t_s"].size == 4000
+
+
+def test_time_is_stored_as_sample_counts_only_where_that_is_exact(tmp_path: Path) -> None:
+    """t = k T is stored as the counts k (4 B a sample instead of 8) and read back bit for
+    bit; a chunk with any time off that grid, by however little, is kept as float64."""
+    path = tmp_path / "r.hfrr"
+    w = RawWriter(path, COLS)
+    on = encoder_chunk(0, 20_000)
+    jitter = encoder_chunk(20_000, 20_000)
+    jitter["t_s"][7] = np.nextafter(jitter["t_s"][7], 1.0)  # one ulp off the grid
+    w.append(0, on)
+    size_on = w.size
+    w.append(20_000, jitter)
+    w.close()
+    with RawReader(path) as r:
+        assert r.columns[0] == RawColumn("t_s", "<i4", "s", 1e-4)
+    data = read_all(path)
+    assert np.array_equal(data["t_s"][:20_000], on["t_s"])
+    assert np.array_equal(data["t_s"][20_000:], jitter["t_s"])
+    assert path.stat().st_size - size_on > size_on  # the float64 times cost more

@@ -162,3 +162,18 @@ def to_counts(x: np.ndarray, quantum: float, tol: float, nan_count: int, out: np
         bad += finite and (abs(v - r) > tol or abs(r) >= limit)
         out[i] = np.int32(r) if finite and abs(r) < limit else nan_count
     return bad == 0
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def to_exact_counts(x: np.ndarray, quantum: float, out: np.ndarray) -> bool:
+    """``x`` (float64) as int32 counts of ``quantum`` into ``out`` when every value is
+    exactly ``count * quantum`` in float64 (so the reader's product gives it back bit for
+    bit); False at the first value that is not (``out`` then undefined)."""
+    inv = 1.0 / quantum
+    limit = 2.0**31 - 1.0
+    for i in range(x.shape[0]):
+        r = math.floor(x[i] * inv + 0.5)
+        if not (abs(r) < limit and r * quantum == x[i]):
+            return False
+        out[i] = np.int32(r)
+    return True

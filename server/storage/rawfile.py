@@ -44,6 +44,8 @@ from typing import Any
 import numpy as np
 import zstandard
 
+from server.params import CONTROL_PERIOD_S
+
 MAGIC = b"HFRRRAW1"
 FORMAT_VERSION = 2
 READ_VERSIONS = (1, 2)
@@ -72,7 +74,11 @@ _GRID_TOL = 1e-3
 #: Sample columns stored as integer counts of a quantum (unit of the column); one line each.
 QUANTA: dict[str, float] = {
     "position_m": 5e-7,  # encoder resolution, Table II
+    "t_s": CONTROL_PERIOD_S,  # the sample clock: sample index x control period
 }
+#: Quantised columns stored as counts only where every value of a chunk is exactly
+#: count x quantum (read back bit for bit), else as float64: rig time is never rounded.
+EXACT_QUANTA = frozenset({"t_s"})
 
 
 class RawFormatError(ValueError):
@@ -103,11 +109,10 @@ class RawColumn:
 
 
 def sample_column(name: str) -> RawColumn:
-    """How a sample column is stored: ``t_s`` as float64 (rig time must stay exact over
-    hours), a column of :data:`QUANTA` as int32 counts, every other as float32 (all the
-    rigs' analog channels are resolved far coarser than float32's 6e-8; docs/storage.md)."""
-    if name == "t_s":
-        return RawColumn(name, "<f8", "s")
+    """How a sample column is stored: a column of :data:`QUANTA` as int32 counts (``t_s``
+    as counts of the control period where that is exact, else float64: rig time must stay
+    exact over hours), every other as float32 (all the rigs' analog channels are resolved
+    far coarser than float32's 6e-8; docs/storage.md)."""
     if name in QUANTA:
         return RawColumn(name, "<i4", unit_of(name), QUANTA[name])
     return RawColumn(name, "<f4", unit_of(name))
@@ -266,11 +271,15 @@ class RawWriter:
         if x.shape != (n,):
             raise ValueError(f"column {c.name}: shape {x.shape}, expected ({n},)")
         if c.quantum > 0:
-            from server.storage.compiled import to_counts  # numba: on first use only
+            from server.storage.compiled import to_counts, to_exact_counts  # numba: when used
 
             x64 = np.ascontiguousarray(x, dtype=np.float64)
             counts = np.empty(n, dtype=np.int32)
-            if not to_counts(x64, c.quantum, _GRID_TOL, NAN_COUNT, counts):
+            if c.name in EXACT_QUANTA:
+                on_grid = to_exact_counts(x64, c.quantum, counts)
+            else:
+                on_grid = to_counts(x64, c.quantum, _GRID_TOL, NAN_COUNT, counts)
+            if not on_grid:
                 return _AS_FLOAT64, x64
             return _AS_SPECIFIED, counts
         return _AS_SPECIFIED, np.ascontiguousarray(x, dtype=c.dtype)
