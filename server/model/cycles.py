@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from typing import Annotated, Any
 
 from pydantic import BeforeValidator, WithJsonSchema
@@ -50,19 +50,7 @@ class CycleMetrics:
 
 
 #: CycleMetrics fields besides ``index``, in order (the run database's cycle columns).
-CYCLE_FIELDS = (
-    "t_s",
-    "amplitude_um",
-    "target_um",
-    "offset_um",
-    "thd",
-    "friction_mean_n",
-    "friction_coefficient",
-    "normal_force_n",
-    "peak_voltage_v",
-    "film_pct",
-    "fluid_temperature_c",
-)
+CYCLE_FIELDS = tuple(f.name for f in fields(CycleMetrics) if f.name != "index")
 
 _ALL_FIELDS = ("index", *CYCLE_FIELDS)
 

@@ -9,8 +9,8 @@ code is refused rather than guessed at.
 
 Why not Alembic: the schema is three tables, migrations must run unattended at every start
 of the server (no ``alembic upgrade`` step for the operator), and this is ~60 lines that a
-test exercises end to end. Each migration keeps its own frozen table declarations; never
-edit an applied migration, add the next one.
+test exercises end to end. Each migration keeps its own frozen table declarations (rows of
+columns); never edit an applied migration, add the next one.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from sqlalchemy import (
     BigInteger,
@@ -51,6 +52,41 @@ class Migration:
     apply: Callable[[Connection], None]
 
 
+#: The SQL type names a frozen column line may use.
+_TYPES: dict[str, Callable[..., Any]] = {
+    "VARCHAR": String,
+    "TEXT": Text,
+    "FLOAT": Float,
+    "BIGINT": BigInteger,
+    "INTEGER": Integer,
+}
+
+
+def _table(name: str, md: MetaData, columns: str, *more: Column[Any]) -> Table:
+    """A frozen table declaration in ``md``: ``columns`` one a line, ``name TYPE[(size)]``
+    then any of ``PRIMARY KEY``, ``AUTOINCREMENT``, ``NOT NULL``, ``UNIQUE``; ``more``
+    after them."""
+    return Table(name, md, *(_column(line) for line in columns.strip().splitlines()), *more)
+
+
+def _column(line: str) -> Column[Any]:
+    name, type_name, *words = line.split()
+    base, _, size = type_name.rstrip(")").partition("(")
+    type_: Any = _TYPES[base](int(size)) if size else _TYPES[base]
+    constraints = " ".join(words)
+    kw: dict[str, Any] = {
+        key: value
+        for key, word, value in (
+            ("primary_key", "PRIMARY KEY", True),
+            ("autoincrement", "AUTOINCREMENT", True),
+            ("nullable", "NOT NULL", False),
+            ("unique", "UNIQUE", True),
+        )
+        if word in constraints
+    }
+    return Column(name, type_, **kw)
+
+
 #: The cycle columns of version 1 (CycleMetrics' fields then; later ones come by migration).
 _V1_CYCLE_FIELDS = (
     "t_s",
@@ -72,52 +108,58 @@ _V7_CYCLE_FIELDS = (*_V1_CYCLE_FIELDS, "film_pct", "fluid_temperature_c")
 def _v1_initial(conn: Connection) -> None:
     """Version 1: runs, cycles, events (frozen copy of the declarations at version 1)."""
     md = MetaData()
-    runs = Table(
+    runs = _table(
         "runs",
         md,
-        Column("id", String(100), primary_key=True),
-        Column("rig_id", String(40), nullable=False),
-        Column("spec_json", Text, nullable=False),
-        Column("recipe", String(100)),
-        Column("controller", String(20), nullable=False),
-        Column("gains_json", Text, nullable=False),
-        Column("operator", String(100), nullable=False),
-        Column("sample_label", String(200), nullable=False),
-        Column("specimen_label", String(200), nullable=False),
-        Column("started_by", String(200)),
-        Column("software_version", String(40), nullable=False),
-        Column("started_at", Float, nullable=False),
-        Column("ended_at", Float),
-        Column("state", String(20), nullable=False),
-        Column("reason", String(200)),
-        Column("values_json", Text, nullable=False),
-        Column("summary_json", Text, nullable=False),
-        Column("raw_path", String(400)),
-        Column("raw_bytes", BigInteger, nullable=False),
-        Column("samples", BigInteger, nullable=False),
-        Column("elapsed_s", Float, nullable=False),
-        Column("storage_error", Text),
+        """
+        id               VARCHAR(100) PRIMARY KEY
+        rig_id           VARCHAR(40)  NOT NULL
+        spec_json        TEXT         NOT NULL
+        recipe           VARCHAR(100)
+        controller       VARCHAR(20)  NOT NULL
+        gains_json       TEXT         NOT NULL
+        operator         VARCHAR(100) NOT NULL
+        sample_label     VARCHAR(200) NOT NULL
+        specimen_label   VARCHAR(200) NOT NULL
+        started_by       VARCHAR(200)
+        software_version VARCHAR(40)  NOT NULL
+        started_at       FLOAT        NOT NULL
+        ended_at         FLOAT
+        state            VARCHAR(20)  NOT NULL
+        reason           VARCHAR(200)
+        values_json      TEXT         NOT NULL
+        summary_json     TEXT         NOT NULL
+        raw_path         VARCHAR(400)
+        raw_bytes        BIGINT       NOT NULL
+        samples          BIGINT       NOT NULL
+        elapsed_s        FLOAT        NOT NULL
+        storage_error    TEXT
+        """,
     )
     Index("ix_runs_started_at", runs.c.started_at)
     Index("ix_runs_state", runs.c.state)
     Index("ix_runs_operator", runs.c.operator)
     Index("ix_runs_sample_label", runs.c.sample_label)
-    Table(
+    _table(
         "cycles",
         md,
-        Column("run_id", String(100), primary_key=True),
-        Column("idx", Integer, primary_key=True, autoincrement=False),
+        """
+        run_id VARCHAR(100) PRIMARY KEY
+        idx    INTEGER      PRIMARY KEY
+        """,
         *(Column(name, Float) for name in _V1_CYCLE_FIELDS),
     )
-    events = Table(
+    events = _table(
         "events",
         md,
-        Column("id", Integer, primary_key=True, autoincrement=True),
-        Column("run_id", String(100)),
-        Column("at", Float, nullable=False),
-        Column("type", String(20), nullable=False),
-        Column("by", String(200)),
-        Column("data_json", Text, nullable=False),
+        """
+        id        INTEGER      PRIMARY KEY AUTOINCREMENT
+        run_id    VARCHAR(100)
+        at        FLOAT        NOT NULL
+        type      VARCHAR(20)  NOT NULL
+        by        VARCHAR(200)
+        data_json TEXT         NOT NULL
+        """,
     )
     Index("ix_events_run_id", events.c.run_id)
     md.create_all(conn)
@@ -126,26 +168,30 @@ def _v1_initial(conn: Connection) -> None:
 def _v2_queue_and_results(conn: Connection) -> None:
     """Version 2: the test queue, a key/value table, and each run's result and conformance."""
     md = MetaData()
-    Table(
+    _table(
         "queue_items",
         md,
-        Column("id", String(40), primary_key=True),
-        Column("rig_id", String(40), nullable=False),
-        Column("position", Float, nullable=False),
-        Column("status", String(30), nullable=False),
-        Column("spec_json", Text, nullable=False),
-        Column("run_id", String(100)),
-        Column("outcome", String(30)),
-        Column("created_at", Float, nullable=False),
-        Column("created_by", String(200)),
-        Column("confirmed_by", String(200)),
-        Column("note", Text),
+        """
+        id           VARCHAR(40)  PRIMARY KEY
+        rig_id       VARCHAR(40)  NOT NULL
+        position     FLOAT        NOT NULL
+        status       VARCHAR(30)  NOT NULL
+        spec_json    TEXT         NOT NULL
+        run_id       VARCHAR(100)
+        outcome      VARCHAR(30)
+        created_at   FLOAT        NOT NULL
+        created_by   VARCHAR(200)
+        confirmed_by VARCHAR(200)
+        note         TEXT
+        """,
     )
-    Table(
+    _table(
         "kv",
         md,
-        Column("key", String(100), primary_key=True),
-        Column("value", Text, nullable=False),
+        """
+        key   VARCHAR(100) PRIMARY KEY
+        value TEXT         NOT NULL
+        """,
     )
     md.create_all(conn)
     conn.exec_driver_sql("ALTER TABLE runs ADD COLUMN result_json TEXT")
@@ -172,40 +218,46 @@ def _v5_lab_status(conn: Connection) -> None:
     """Version 5 (issue 16, the lab): each rig's published status, verification results on
     the reference fluids, calibration records (frozen copy of the declarations)."""
     md = MetaData()
-    Table(
+    _table(
         "lab_status",
         md,
-        Column("rig_id", String(40), primary_key=True),
-        Column("last_seen", Float, nullable=False),
-        Column("state", String(20), nullable=False),
-        Column("status_json", Text, nullable=False),
+        """
+        rig_id      VARCHAR(40) PRIMARY KEY
+        last_seen   FLOAT       NOT NULL
+        state       VARCHAR(20) NOT NULL
+        status_json TEXT        NOT NULL
+        """,
     )
-    ver = Table(
+    ver = _table(
         "lab_verifications",
         md,
-        Column("run_id", String(100), primary_key=True),
-        Column("rig_id", String(40), nullable=False),
-        Column("fluid", String(40), nullable=False),
-        Column("at", Float, nullable=False),
-        Column("value_um", Float, nullable=False),
-        Column("source", String(20), nullable=False),
-        Column("accepted_um", Float, nullable=False),
-        Column("band_um", Float, nullable=False),
-        Column("passed", Integer, nullable=False),
-        Column("by", String(200)),
+        """
+        run_id      VARCHAR(100) PRIMARY KEY
+        rig_id      VARCHAR(40)  NOT NULL
+        fluid       VARCHAR(40)  NOT NULL
+        at          FLOAT        NOT NULL
+        value_um    FLOAT        NOT NULL
+        source      VARCHAR(20)  NOT NULL
+        accepted_um FLOAT        NOT NULL
+        band_um     FLOAT        NOT NULL
+        passed      INTEGER      NOT NULL
+        by          VARCHAR(200)
+        """,
     )
     Index("ix_lab_verifications_rig", ver.c.rig_id, ver.c.at)
-    cal = Table(
+    cal = _table(
         "lab_calibrations",
         md,
-        Column("id", String(40), primary_key=True),
-        Column("rig_id", String(40), nullable=False),
-        Column("kind", String(20), nullable=False),
-        Column("at", Float, nullable=False),
-        Column("by", String(200), nullable=False),
-        Column("record_json", Text, nullable=False),
-        Column("passed", Integer, nullable=False),
-        Column("due_at", Float, nullable=False),
+        """
+        id          VARCHAR(40)  PRIMARY KEY
+        rig_id      VARCHAR(40)  NOT NULL
+        kind        VARCHAR(20)  NOT NULL
+        at          FLOAT        NOT NULL
+        by          VARCHAR(200) NOT NULL
+        record_json TEXT         NOT NULL
+        passed      INTEGER      NOT NULL
+        due_at      FLOAT        NOT NULL
+        """,
     )
     Index("ix_lab_calibrations_rig", cal.c.rig_id, cal.c.at)
     md.create_all(conn)
@@ -215,25 +267,29 @@ def _v6_users_sessions(conn: Connection) -> None:
     """Version 6 (issue 13): named users and server-side sessions (server.storage.users);
     secrets stored as SHA-256."""
     md = MetaData()
-    Table(
+    _table(
         "users",
         md,
-        Column("name", String(100), primary_key=True),
-        Column("role", String(20), nullable=False),
-        Column("secret_sha256", String(64), nullable=False, unique=True),
-        Column("created_at", Float, nullable=False),
-        Column("revoked_at", Float),
-        Column("source", String(20), nullable=False),
+        """
+        name          VARCHAR(100) PRIMARY KEY
+        role          VARCHAR(20)  NOT NULL
+        secret_sha256 VARCHAR(64)  NOT NULL UNIQUE
+        created_at    FLOAT        NOT NULL
+        revoked_at    FLOAT
+        source        VARCHAR(20)  NOT NULL
+        """,
     )
-    sessions = Table(
+    sessions = _table(
         "sessions",
         md,
-        Column("id_sha256", String(64), primary_key=True),
-        Column("user_name", String(100), nullable=False),
-        Column("created_at", Float, nullable=False),
-        Column("expires_at", Float, nullable=False),
-        Column("ended_at", Float),
-        Column("ended_reason", String(40)),
+        """
+        id_sha256    VARCHAR(64)  PRIMARY KEY
+        user_name    VARCHAR(100) NOT NULL
+        created_at   FLOAT        NOT NULL
+        expires_at   FLOAT        NOT NULL
+        ended_at     FLOAT
+        ended_reason VARCHAR(40)
+        """,
     )
     Index("ix_sessions_user_name", sessions.c.user_name)
     md.create_all(conn)
@@ -245,13 +301,15 @@ def _v7_cycles_out_of_db(conn: Connection) -> None:
     of runs recorded before stay in ``cycles`` and are still read from there. And
     ``raw_retained``: what the raw retention did to the run's samples file."""
     md = MetaData()
-    Table(
+    _table(
         "cycle_seconds",
         md,
-        Column("run_id", String(100), primary_key=True),
-        Column("second", Integer, primary_key=True, autoincrement=False),
-        Column("n", Integer, nullable=False),
-        Column("first_idx", BigInteger, nullable=False),
+        """
+        run_id    VARCHAR(100) PRIMARY KEY
+        second    INTEGER      PRIMARY KEY
+        n         INTEGER      NOT NULL
+        first_idx BIGINT       NOT NULL
+        """,
         *(Column(name, Float) for name in _V7_CYCLE_FIELDS),
     )
     md.create_all(conn)
