@@ -96,20 +96,9 @@ def store(engine: Engine, v: Verification) -> None:
 
 
 def _of_row(row: Any) -> Verification:
-    sigma = float(row.band_um) / 2.8
-    return Verification(
-        run_id=row.run_id,
-        rig_id=row.rig_id,
-        fluid=row.fluid,
-        at=row.at,
-        value_um=row.value_um,
-        source=row.source,
-        accepted_um=row.accepted_um,
-        band_um=row.band_um,
-        passed=bool(row.passed),
-        by=row.by,
-        z=(float(row.value_um) - float(row.accepted_um)) / sigma,
-    )
+    """A row as :func:`store` wrote it, back as a Verification (``z`` computed again)."""
+    z = (float(row.value_um) - float(row.accepted_um)) / (float(row.band_um) / 2.8)
+    return Verification.model_validate({**row._mapping, "passed": bool(row.passed), "z": z})
 
 
 def list_verifications(engine: Engine, rig_id: str | None = None) -> list[Verification]:

@@ -425,7 +425,7 @@ class RigService:
         if block.centred:
             self._event(CentringEvent(run_id=run.run_id, values=dict(block.centred)))
         if block.centring:
-            self._on_centring_block(run, block)
+            self._record_before_motion(run, block)  # the centring move
             return
         if heating:
             self._on_heating_block(run, block, self._bath)
@@ -448,29 +448,24 @@ class RigService:
                 }
             )
 
-    def _on_centring_block(self, run: RunRecord, block: SampleBlock) -> None:
-        """The centring move before the drive: recorded, before the run's clock starts."""
+    def _record_before_motion(self, run: RunRecord, block: SampleBlock) -> bool:
+        """A block before the run's clock starts (the centring move, heating): recorded.
+        False when the run ends on it (a storage error or a trip)."""
         error = self.recorder.error
         if error:
             self.rig.stop()
             self._end(RunState.FAILED, reason="storage_error", values={"error": error})
-            return
+            return False
         self.recorder.samples(run, block)
         if block.trip is not None:
             self.rig.stop()
             self._trip(Trip(block.trip, dict(block.trip_values)))
+            return False
+        return True
 
     def _on_heating_block(self, run: RunRecord, block: SampleBlock, bath: BathMonitor) -> None:
         """Heating / stabilising: record the block, follow the band, start motion when stable."""
-        storage_error = self.recorder.error
-        if storage_error:
-            self.rig.stop()
-            self._end(RunState.FAILED, reason="storage_error", values={"error": storage_error})
-            return
-        self.recorder.samples(run, block)
-        if block.trip is not None:
-            self.rig.stop()
-            self._trip(Trip(block.trip, dict(block.trip_values)))
+        if not self._record_before_motion(run, block):
             return
         state = self.machine.state
         temp = bath.latest.get("fluid_temperature_c")
