@@ -237,6 +237,19 @@ def server(server_factory: Callable[..., Server]) -> Server:
     return server_factory("--speed", "5")
 
 
+def module_server(dir_name: str, *args: str, name: str = "srv") -> Any:
+    """A module-scoped fixture ``name``: one ``hfrr serve`` with ``args`` for all the
+    module's tests, its data directory a temporary ``dir_name``."""
+
+    @pytest.fixture(scope="module", name=name)
+    def one_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+        s = start_server(tmp_path_factory.mktemp(dir_name), *args)
+        yield s
+        s.stop()
+
+    return one_server
+
+
 # ---------------------------------------------------------------------------------------------
 # The DSP emulator (`hfrr dsp-emulator`) as a subprocess, and a serial server on it
 # ---------------------------------------------------------------------------------------------

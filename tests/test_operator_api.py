@@ -6,26 +6,20 @@ from __future__ import annotations
 
 import csv
 import io
-from collections.abc import Iterator
 from typing import Any
 
 import httpx
-import pytest
 
 from server.storage.db import RunDatabase, default_url
 from server.storage.export import iter_cycles_csv
 from server.storage.users import UserRole, UserStore
-from tests.conftest import Server, start_server, wait_for
+from tests.conftest import Server, module_server, wait_for
 
 SHORT = {"controller": "dac", "frequency_hz": 50, "amplitude_um": 200, "duration_s": 2.0}
 HTML = {"Accept": "text/html,application/xhtml+xml,application/xml;q=0.9,*/*;q=0.8"}
 
 
-@pytest.fixture(scope="module")
-def srv(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    s = start_server(tmp_path_factory.mktemp("opapi"), "--speed", "max")
-    yield s
-    s.stop()
+srv = module_server("opapi", "--speed", "max")
 
 
 def users(s: Server) -> UserStore:

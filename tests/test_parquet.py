@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import io
 import json
-from collections.abc import Iterator
 
 import numpy as np
 import pandas as pd
@@ -13,15 +12,10 @@ import polars as pl
 import pyarrow.parquet as pq
 import pytest
 
-from tests.conftest import Server, start_server
+from tests.conftest import Server, module_server
 from tests.test_runs_api import make_run
 
-
-@pytest.fixture(scope="module")
-def srv(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    s = start_server(tmp_path_factory.mktemp("parquet"), "--speed", "10")
-    yield s
-    s.stop()
+srv = module_server("parquet", "--speed", "10")
 
 
 @pytest.fixture(scope="module")

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import io
 import json
-from collections.abc import Iterator
 from datetime import UTC, datetime, timedelta
 from typing import Any
 from urllib.parse import unquote
@@ -14,17 +13,13 @@ import pandas as pd
 import pytest
 
 from server.model.cycles import CYCLE_FIELDS
-from tests.conftest import SAMPLE_COLUMNS_CSV, Server, start_server, wait_for
+from tests.conftest import SAMPLE_COLUMNS_CSV, Server, module_server, wait_for
 
 SPEC = {"controller": "dac", "frequency_hz": 50, "amplitude_um": 200, "ramp_s": 0.3}
 CYCLE_COLUMNS_CSV = ["index", *CYCLE_FIELDS]
 
 
-@pytest.fixture(scope="module")
-def srv(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    s = start_server(tmp_path_factory.mktemp("runs-api"), "--speed", "10")
-    yield s
-    s.stop()
+srv = module_server("runs-api", "--speed", "10")
 
 
 def rig_state(c: httpx.Client) -> str:

@@ -6,7 +6,6 @@ import itertools
 import json
 import threading
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -15,16 +14,19 @@ import pytest
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import ClientConnection, connect
 
-from tests.conftest import UNSTABLE_PR_RUN, Server, start_server, wait_for, ws_recv, ws_until
+from tests.conftest import (
+    UNSTABLE_PR_RUN,
+    Server,
+    module_server,
+    wait_for,
+    ws_recv,
+    ws_until,
+)
 
 DAC_50_200 = {"controller": "dac", "frequency_hz": 50, "amplitude_um": 200, "ramp_s": 0.3}
 
 
-@pytest.fixture(scope="module")
-def srv(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    s = start_server(tmp_path_factory.mktemp("srv"), "--speed", "5")
-    yield s
-    s.stop()
+srv = module_server("srv", "--speed", "5")
 
 
 def ws_connect(s: Server, token: str | None = None, **kw: Any) -> ClientConnection:

@@ -25,7 +25,7 @@ from urllib.parse import urlsplit
 import httpx
 import pytest
 
-from tests.conftest import CHROMIUM, CHROMIUM_FLAGS, Server, start_server, wait_for
+from tests.conftest import CHROMIUM, CHROMIUM_FLAGS, Server, module_server, wait_for
 
 LOCAL_HOSTS = {"127.0.0.1", "localhost", "[::1]", "::1"}
 DAC = {"controller": "dac", "frequency_hz": 50, "amplitude_um": 200}
@@ -72,11 +72,7 @@ def browser() -> Iterator[Any]:
         b.close()
 
 
-@pytest.fixture(scope="module")
-def srv(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    s = start_server(tmp_path_factory.mktemp("ui"), "--speed", "5")
-    yield s
-    s.stop()
+srv = module_server("ui", "--speed", "5")
 
 
 @pytest.fixture

@@ -21,7 +21,6 @@ import os
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 from urllib.parse import unquote, urlsplit
@@ -29,7 +28,7 @@ from urllib.parse import unquote, urlsplit
 import pytest
 from pypdf import PdfReader
 
-from tests.conftest import Server, start_server
+from tests.conftest import Server, module_server
 from tests.test_ui import CSP_RECORDER, Dash, browser, idle  # noqa: F401 (browser: fixture)
 
 VIEWPORT = {"width": 1366, "height": 768}
@@ -53,11 +52,7 @@ BOXES = """(sels) => sels.map((sel) => {
 })"""
 
 
-@pytest.fixture(scope="module")
-def srv_max(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    s = start_server(tmp_path_factory.mktemp("ui-iso-operator"), "--speed", "max")
-    yield s
-    s.stop()
+srv_max = module_server("ui-iso-operator", "--speed", "max", name="srv_max")
 
 
 def add_user(s: Server, name: str) -> str:

@@ -12,18 +12,14 @@ from urllib.parse import urlsplit
 
 import pytest
 
-from tests.conftest import CHROMIUM, CHROMIUM_FLAGS, Server, start_server, wait_for
+from tests.conftest import CHROMIUM, CHROMIUM_FLAGS, Server, module_server, wait_for
 from tests.test_ui import _need_browser
 from tests.test_verification import SCAR, finish, iso_spec
 
 LOCAL = {"127.0.0.1", "localhost"}
 
 
-@pytest.fixture(scope="module")
-def srv(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    s = start_server(tmp_path_factory.mktemp("ui-lab"), "--speed", "max", "--rig-id", "rig-ui")
-    yield s
-    s.stop()
+srv = module_server("ui-lab", "--speed", "max", "--rig-id", "rig-ui")
 
 
 @pytest.fixture(scope="module")

@@ -11,23 +11,19 @@ Screenshots: dashboard-heating.png, dashboard-running.png, history-lubricity.png
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-from tests.conftest import Server, start_server
+from tests.conftest import Server, module_server
 from tests.test_ui import Dash, browser, idle, open_dash, rig_state, shots  # noqa: F401
 
 FLUID = "reference-high"
 
 
-@pytest.fixture(scope="module")
-def srv_max(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    s = start_server(tmp_path_factory.mktemp("ui-lubricity"), "--speed", "max")
-    yield s
-    s.stop()
+srv_max = module_server("ui-lubricity", "--speed", "max", name="srv_max")
 
 
 RECORD_PHASES = """() => {

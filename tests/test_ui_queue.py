@@ -15,15 +15,13 @@ Screenshots (queue.png, result.png) go where tests/test_ui.py puts its own.
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
 
-import pytest
-
 from tests import test_ui
-from tests.conftest import Server, start_server, wait_for
+from tests.conftest import Server, module_server, wait_for
 from tests.test_ui import DAC, ENABLE_ALL_CONTROLS, Dash, idle, rig_state
 
 # tests/test_ui.py's fixtures: the browser (Debian chromium, its launch flags), a logged-in
@@ -45,11 +43,7 @@ UI_ITEMS = """sel => [...document.querySelectorAll(sel + ' li.queue-item')].map(
 }))"""
 
 
-@pytest.fixture(scope="module")
-def srv(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    s = start_server(tmp_path_factory.mktemp("uiq"), "--speed", "5")
-    yield s
-    s.stop()
+srv = module_server("uiq", "--speed", "5")
 
 
 def queue_state(s: Server) -> dict[str, Any]:

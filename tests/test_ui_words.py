@@ -12,15 +12,13 @@ from __future__ import annotations
 import re
 import signal
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from typing import Any
 from urllib.parse import urlsplit
 
-import pytest
-
 from server.storage.users import UserRole
 from tests import test_ui
-from tests.conftest import Server, start_server, wait_for
+from tests.conftest import Server, module_server, wait_for
 from tests.test_operator_api import users
 from tests.test_ui import DAC, UNSTABLE_PR, Dash, idle, rig_state
 from tests.test_ui_queue import open_run_view, reset_queue, wait_waiting_ids, waiting
@@ -33,11 +31,7 @@ SHORT = {**DAC, "duration_s": 0.5}
 CODE = re.compile(r"\b[a-z][a-z0-9]*(?:_[a-z0-9]+)+\b")
 
 
-@pytest.fixture(scope="module")
-def srv(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    s = start_server(tmp_path_factory.mktemp("uiw"), "--speed", "5")
-    yield s
-    s.stop()
+srv = module_server("uiw", "--speed", "5")
 
 
 def queue_gets(d: Dash) -> int:
