@@ -17,22 +17,10 @@ import time
 
 import numpy as np
 
-from server.devices.rig import DriveConfig, SampleBlock
-from server.devices.sim import simulated_rig
+from server.devices.rig import SampleBlock
 from server.params import CONTROL_PERIOD_S
 from server.runs.cycles import CycleAnalyzer
-
-
-def record(frequency_hz: float, duration_s: float) -> dict[str, np.ndarray]:
-    """Columns of a simulated closed-loop DAC run of ``duration_s`` s."""
-    config = DriveConfig(
-        controller="dac",
-        frequency_hz=frequency_hz,
-        amplitude_m=200e-6,
-        normal_force_n=6.0,
-        travel_limit_m=1e-3,
-    )
-    return simulated_rig.record(config, duration_s)
+from tests.test_cycle_metrics import dac_record
 
 
 def feed_time(cols: dict[str, np.ndarray], frequency_hz: float, block_n: int) -> tuple[float, int]:
@@ -56,7 +44,7 @@ def main() -> None:
     ap.add_argument("--frequency", type=float, default=50.0, help="drive frequency, Hz")
     ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args()
-    cols = record(args.frequency, args.duration)
+    cols = dac_record(args.frequency, args.duration, 200e-6)
     rates = []
     for block_s in (0.02, 0.5):
         block_n = round(block_s / CONTROL_PERIOD_S)

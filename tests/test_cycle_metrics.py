@@ -22,17 +22,20 @@ from server.runs.cycles import CycleAnalyzer, CycleMetrics
 FIELDS = [f.name for f in fields(CycleMetrics)]
 
 
-def _record(frequency_hz: float, duration_s: float) -> dict[str, np.ndarray]:
-    """Columns of a simulated closed-loop DAC run of ``duration_s`` s."""
-    config = DriveConfig(
+def dac_record(
+    frequency_hz: float, duration_s: float, amplitude_m: float, **config: float
+) -> dict[str, np.ndarray]:
+    """Columns of a simulated closed-loop DAC run of ``duration_s`` s at 6 N (``config``:
+    more DriveConfig fields; bench/cycle_metrics.py records its run here too)."""
+    drive = DriveConfig(
         controller="dac",
         frequency_hz=frequency_hz,
-        amplitude_m=150e-6,
+        amplitude_m=amplitude_m,
         normal_force_n=6.0,
-        ramp_s=0.05,
         travel_limit_m=1e-3,
+        **config,
     )
-    return simulated_rig.record(config, duration_s)
+    return simulated_rig.record(drive, duration_s)
 
 
 def _reference(
@@ -97,7 +100,7 @@ def _feed(cols: dict[str, np.ndarray], analyzer: CycleAnalyzer, block_n: int) ->
 def test_vectorised_cycles_match_the_per_cycle_reference(
     frequency_hz: float, block_s: float, lost_page: bool
 ) -> None:
-    cols = _record(frequency_hz, 2.0)
+    cols = dac_record(frequency_hz, 2.0, 150e-6, ramp_s=0.05)
     if lost_page:
         keep = np.ones(cols["t_s"].size, dtype=bool)
         keep[7000:7400] = False  # a lost page of 40 ms
