@@ -1,4 +1,5 @@
-"""SampleBlocks with the issue-12 channels, for the storage tests (and their crash child).
+"""SampleBlocks with the issue-12 channels and cycles, for the storage tests (and their crash
+child).
 
 A block of ``n`` samples at 10 kHz from sample index ``first`` carries the fast columns (the
 contact potential a telegraph of 0 / 15 mV), and one slow row per 1000 samples (10 Hz): a
@@ -18,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from server.devices.rig import SAMPLE_COLUMNS, SampleBlock
+from server.model.cycles import CycleMetrics
 from server.model.record import RunRecord
 from server.spec import TestSpec
 
@@ -28,6 +30,21 @@ SLOW_EVERY = 1000  # samples per slow row: 10 Hz
 def bath_c(t_s: np.ndarray) -> np.ndarray:
     """The made-up bath temperature at rig time t_s, °C."""
     return 60.0 - 38.0 * np.exp(-t_s / 2.0)
+
+
+def cycle(i: int, t_s: float, **fields: float) -> CycleMetrics:
+    """Cycle ``i`` ending at ``t_s`` (s): 200 µm at 2 N, ``fields`` where the test differs."""
+    values = {
+        "amplitude_um": 200.0,
+        "target_um": 200.0,
+        "offset_um": 0.1,
+        "thd": 0.01,
+        "friction_mean_n": 0.4,
+        "friction_coefficient": 0.2,
+        "normal_force_n": 2.0,
+        "peak_voltage_v": 3.0,
+    }
+    return CycleMetrics(index=i, t_s=t_s, **{**values, **fields})
 
 
 def block(first: int, n: int, *, with_slow: bool = True) -> SampleBlock:

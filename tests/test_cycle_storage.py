@@ -20,20 +20,17 @@ from server.storage.export import cycles_columns, iter_cycles_csv
 from server.storage.migrations import MIGRATIONS, migrate
 from server.storage.rawfile import RawWriter
 from server.storage.recorder import StorageRecorder
+from tests.lubricity_blocks import cycle
 
 
 def _cycle(i: int, f: float = 50.0) -> CycleMetrics:
-    return CycleMetrics(
-        index=i,
-        t_s=(i + 1) / f,
+    return cycle(
+        i,
+        (i + 1) / f,
         amplitude_um=200.0 + 0.001 * i,
-        target_um=200.0,
         offset_um=0.5,
-        thd=0.01,
         friction_mean_n=0.3 + 1e-5 * i,
         friction_coefficient=0.15,
-        normal_force_n=2.0,
-        peak_voltage_v=3.0,
         film_pct=math.nan if i % 7 == 0 else 80.0,
         fluid_temperature_c=60.0,
     )

@@ -18,7 +18,6 @@ import pandas as pd
 import pytest
 
 from server.devices.rig import SLOW_COLUMNS
-from server.model.cycles import CycleMetrics
 from server.model.events import StateChange
 from server.model.states import RunState
 from server.model.summary import RunSummary
@@ -34,26 +33,9 @@ from server.storage.rawfile import RawReader
 from server.storage.recorder import StorageRecorder
 from server.storage.slow import read_slow
 from tests.conftest import SAMPLE_COLUMNS_CSV
-from tests.lubricity_blocks import bath_c, block, run_record
+from tests.lubricity_blocks import bath_c, block, cycle, run_record
 
 MOTION_AT_S = 1.0  # rig time of motion start in the recorded run, s
-
-
-def _cycle(i: int, t: float) -> CycleMetrics:
-    return CycleMetrics(
-        index=i,
-        t_s=t,
-        amplitude_um=200.0,
-        target_um=200.0,
-        offset_um=0.1,
-        thd=0.01,
-        friction_mean_n=0.4,
-        friction_coefficient=0.2,
-        normal_force_n=2.0,
-        peak_voltage_v=3.0,
-        film_pct=40.0 + i,
-        fluid_temperature_c=59.5 + 0.01 * i,
-    )
 
 
 def _record(rec: StorageRecorder, *, slow: bool = True) -> str:
@@ -70,7 +52,10 @@ def _record(rec: StorageRecorder, *, slow: bool = True) -> str:
         first += b.n
         run.samples = first
         rec.samples(run, b)
-    rows = [_cycle(i, 0.02 * (i + 1)) for i in range(75)]
+    rows = [
+        cycle(i, 0.02 * (i + 1), film_pct=40.0 + i, fluid_temperature_c=59.5 + 0.01 * i)
+        for i in range(75)
+    ]
     run.add_cycles(rows)
     rec.cycles(run, rows)
     run.elapsed_s = 1.5
