@@ -68,14 +68,16 @@ def test_dac_tuning_meets_its_criterion(tuning: TuningReport) -> None:
     assert t.best is not None and t.tuned
     assert t.gains == t.best.gains
     f = t.best.figures
-    assert f.rel_amplitude_error is not None and abs(f.rel_amplitude_error) < DAC_MAX_REL_ERROR
-    assert f.rel_offset is not None and abs(f.rel_offset) < DAC_MAX_REL_OFFSET
-    assert f.max_abs_voltage_v < VBUS
-    assert f.t_converge_s is not None
+    assert (
+        f["rel_amplitude_error"] is not None and abs(f["rel_amplitude_error"]) < DAC_MAX_REL_ERROR
+    )
+    assert f["rel_offset"] is not None and abs(f["rel_offset"]) < DAC_MAX_REL_OFFSET
+    assert f["max_abs_voltage_v"] < VBUS
+    assert f["t_converge_s"] is not None
     # the winner is the fastest feasible point
     feasible = [p for p in t.grid if p.feasible]
     assert all(
-        p.figures.t_converge_s is not None and p.figures.t_converge_s >= f.t_converge_s
+        p.figures["t_converge_s"] is not None and p.figures["t_converge_s"] >= f["t_converge_s"]
         for p in feasible
     )
     # violations are what the figures say
@@ -83,21 +85,21 @@ def test_dac_tuning_meets_its_criterion(tuning: TuningReport) -> None:
         assert p.violations == dac_violations(p.figures, VBUS)
     # and a fresh run with the chosen gains reproduces the figures (deterministic model)
     again = _rerun(ControllerKind.DAC, t.gains)
-    assert again.rel_amplitude_error == pytest.approx(f.rel_amplitude_error, abs=1e-12)
-    assert again.t_converge_s == f.t_converge_s
+    assert again["rel_amplitude_error"] == pytest.approx(f["rel_amplitude_error"], abs=1e-12)
+    assert again["t_converge_s"] == f["t_converge_s"]
 
 
 def test_pi_tuning_meets_its_criterion(tuning: TuningReport) -> None:
     t = tuning.pi
     assert t.best is not None
     f = t.best.figures
-    assert f.max_abs_voltage_v < PI_MAX_VOLTAGE_SHARE * VBUS
-    assert f.thd is not None and f.thd < PI_MAX_THD
-    assert f.envelope_ripple is not None and f.envelope_ripple < PI_MAX_RIPPLE
-    assert f.rel_amplitude_error is not None
+    assert f["max_abs_voltage_v"] < PI_MAX_VOLTAGE_SHARE * VBUS
+    assert f["thd"] is not None and f["thd"] < PI_MAX_THD
+    assert f["envelope_ripple"] is not None and f["envelope_ripple"] < PI_MAX_RIPPLE
+    assert f["rel_amplitude_error"] is not None
     feasible = [p for p in t.grid if p.feasible]
     assert all(
-        abs(p.figures.rel_amplitude_error or math.inf) >= abs(f.rel_amplitude_error)
+        abs(p.figures["rel_amplitude_error"] or math.inf) >= abs(f["rel_amplitude_error"])
         for p in feasible
     )
     for p in t.grid:
@@ -107,7 +109,7 @@ def test_pi_tuning_meets_its_criterion(tuning: TuningReport) -> None:
         p.violations and all(v.startswith("envelope ripple") for v in p.violations) for p in t.grid
     )
     again = _rerun(ControllerKind.PI, t.gains)
-    assert again.rel_amplitude_error == pytest.approx(f.rel_amplitude_error, abs=1e-12)
+    assert again["rel_amplitude_error"] == pytest.approx(f["rel_amplitude_error"], abs=1e-12)
 
 
 def test_pr_sweep_uses_the_papers_kp(tuning: TuningReport) -> None:

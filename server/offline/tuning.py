@@ -33,8 +33,8 @@ import itertools
 import math
 import time
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import asdict, dataclass, field
-from typing import TypedDict, cast
+from dataclasses import dataclass, field
+from typing import TypedDict
 
 import numpy as np
 
@@ -78,23 +78,11 @@ PR_DURATION_S = 30.0
 PR_ENVELOPE_TIMES_S: tuple[float, ...] = (1.0, 2.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0)
 
 
-class FiguresJson(TypedDict):
-    """JSON form of :class:`Figures`."""
-
-    rel_amplitude_error: float | None
-    rel_offset: float | None
-    thd: float | None
-    t_converge_s: float | None
-    max_abs_voltage_v: float
-    envelope_ripple: float | None
-    tripped: bool
-
-
 class GridPointJson(TypedDict):
     """JSON form of :class:`GridPoint`."""
 
     gains: dict[str, float]
-    figures: FiguresJson
+    figures: Figures
     feasible: bool
     violations: list[str]
 
@@ -132,9 +120,9 @@ class TuningReportJson(TypedDict):
     pr: TuningJson
 
 
-@dataclass(frozen=True)
-class Figures:
-    """Figures of one run. Relative values are fractions of the target amplitude."""
+class Figures(TypedDict):
+    """Figures of one run (JSON as it is). Relative values are fractions of the target
+    amplitude."""
 
     rel_amplitude_error: float | None
     rel_offset: float | None
@@ -144,10 +132,6 @@ class Figures:
     #: (max - min) of the sliding one-period amplitude over the steady window / target, -.
     envelope_ripple: float | None
     tripped: bool
-
-    def as_dict(self) -> FiguresJson:
-        """JSON-serialisable form."""
-        return cast(FiguresJson, asdict(self))
 
 
 def envelope_ripple(result: SimulationResult, window_s: float = STEADY_WINDOW_S) -> float | None:
@@ -197,7 +181,7 @@ class GridPoint:
         """JSON-serialisable form."""
         return {
             "gains": dict(self.gains),
-            "figures": self.figures.as_dict(),
+            "figures": self.figures.copy(),
             "feasible": self.feasible,
             "violations": list(self.violations),
         }
@@ -279,16 +263,16 @@ def _bus_v(spec: SimulationSpec) -> float:
 def dac_violations(fig: Figures, bus_voltage_v: float) -> tuple[str, ...]:
     """Constraints of the DAC criterion that ``fig`` violates (empty = feasible)."""
     out: list[str] = []
-    if fig.tripped:
+    if fig["tripped"]:
         out.append("tripped")
-    e, o = fig.rel_amplitude_error, fig.rel_offset
+    e, o = fig["rel_amplitude_error"], fig["rel_offset"]
     if e is None or not abs(e) < DAC_MAX_REL_ERROR:
         out.append(f"|rel error| >= {DAC_MAX_REL_ERROR:g}")
     if o is None or not abs(o) < DAC_MAX_REL_OFFSET:
         out.append(f"|rel offset| >= {DAC_MAX_REL_OFFSET:g}")
-    if fig.max_abs_voltage_v >= DAC_SATURATION_SHARE * bus_voltage_v:
+    if fig["max_abs_voltage_v"] >= DAC_SATURATION_SHARE * bus_voltage_v:
         out.append("bus saturation")
-    if fig.t_converge_s is None:
+    if fig["t_converge_s"] is None:
         out.append("not converged")
     return tuple(out)
 
@@ -296,15 +280,15 @@ def dac_violations(fig: Figures, bus_voltage_v: float) -> tuple[str, ...]:
 def pi_violations(fig: Figures, bus_voltage_v: float) -> tuple[str, ...]:
     """Constraints of the PI criterion that ``fig`` violates (empty = feasible)."""
     out: list[str] = []
-    if fig.tripped:
+    if fig["tripped"]:
         out.append("tripped")
-    if fig.rel_amplitude_error is None:
+    if fig["rel_amplitude_error"] is None:
         out.append("no figures")
-    if fig.max_abs_voltage_v >= PI_MAX_VOLTAGE_SHARE * bus_voltage_v:
+    if fig["max_abs_voltage_v"] >= PI_MAX_VOLTAGE_SHARE * bus_voltage_v:
         out.append(f"max |u| >= {PI_MAX_VOLTAGE_SHARE:g} Vbus")
-    if fig.thd is None or not fig.thd < PI_MAX_THD:
+    if fig["thd"] is None or not fig["thd"] < PI_MAX_THD:
         out.append(f"THD >= {PI_MAX_THD:g}")
-    if fig.envelope_ripple is None or not fig.envelope_ripple < PI_MAX_RIPPLE:
+    if fig["envelope_ripple"] is None or not fig["envelope_ripple"] < PI_MAX_RIPPLE:
         out.append(f"envelope ripple >= {PI_MAX_RIPPLE:g}")
     return tuple(out)
 
@@ -328,14 +312,14 @@ def _grid_point(
 
 def _fastest(p: GridPoint) -> tuple[float, float]:
     """DAC order: convergence time (s), then |relative error|."""
-    assert p.figures.t_converge_s is not None and p.figures.rel_amplitude_error is not None
-    return (p.figures.t_converge_s, abs(p.figures.rel_amplitude_error))
+    assert p.figures["t_converge_s"] is not None and p.figures["rel_amplitude_error"] is not None
+    return (p.figures["t_converge_s"], abs(p.figures["rel_amplitude_error"]))
 
 
 def _smallest_error(p: GridPoint) -> float:
     """PI and PR order: |relative error|."""
-    assert p.figures.rel_amplitude_error is not None
-    return abs(p.figures.rel_amplitude_error)
+    assert p.figures["rel_amplitude_error"] is not None
+    return abs(p.figures["rel_amplitude_error"])
 
 
 def _select(

@@ -122,8 +122,7 @@ class ClaimInput:
 
 def claim_fig9(c: ClaimInput) -> Claim:
     """Fig. 9: DAC converges, PI has a steady-state error."""
-    result = c.result
-    runs = result["fig9"]["runs"]
+    runs = c.result["fig9"]["runs"]
     f_dac, f_pi = runs["dac"]["figures"], runs["pi"]["figures"]
     e_dac, e_pi = f_dac["rel_amplitude_error"], f_pi["rel_amplitude_error"]
     ok0 = (
@@ -156,30 +155,26 @@ def claim_fig9(c: ClaimInput) -> Claim:
 
 def claim_dac_error(c: ClaimInput) -> Claim:
     """1. DAC error < 0.5 % in all 16."""
-    base_load = c.base_load
-    n_cond = c.n_cond
-    dh = c.dh
-    dr = c.dr
-    worst_h = abs_max(dh, "rel_amplitude_error")
-    worst_r = abs_max(dr, "rel_amplitude_error")
-    tripped = any(r["tripped"] for r in dh)
+    worst_h = abs_max(c.dh, "rel_amplitude_error")
+    worst_r = abs_max(c.dr, "rel_amplitude_error")
+    tripped = any(r["tripped"] for r in c.dh)
     ok1 = None if worst_h is None else (worst_h < PAPER_DAC_MAX_ERROR and not tripped)
     return Claim(
         "dac_error",
         "DAC relative amplitude error < 0.5 % in all 16 conditions (Figs. 16, 23).",
         verdict(ok1),
         {
-            "conditions": n_cond,
-            "normal_force_n": base_load,
+            "conditions": c.n_cond,
+            "normal_force_n": c.base_load,
             "worst_abs_rel_error_hamming": worst_h,
             "worst_abs_rel_error_rect": worst_r,
-            "max_t_converge_s_hamming": max_of(dh, "t_converge_s"),
-            "max_t_converge_s_rect": max_of(dr, "t_converge_s"),
+            "max_t_converge_s_hamming": max_of(c.dh, "t_converge_s"),
+            "max_t_converge_s_rect": max_of(c.dr, "t_converge_s"),
         },
-        f"Worst |error| over {n_cond} conditions at {base_load:g} N: "
+        f"Worst |error| over {c.n_cond} conditions at {c.base_load:g} N: "
         f"{pct(worst_h, 4).lstrip('+')} (Hamming), {pct(worst_r, 4).lstrip('+')} (rect); "
-        f"slowest convergence {num(max_of(dh, 't_converge_s'), '.3f')} s (Hamming), "
-        f"{num(max_of(dr, 't_converge_s'), '.3f')} s (rect). The amplitude regulator "
+        f"slowest convergence {num(max_of(c.dh, 't_converge_s'), '.3f')} s (Hamming), "
+        f"{num(max_of(c.dr, 't_converge_s'), '.3f')} s (rect). The amplitude regulator "
         "integrates the amplitude error, so the steady error is zero up to what the estimator "
         "sees: the 0.5 µm encoder steps and, with the Hamming window of eq. (18), the "
         "leakage of the offset and the 2nd harmonic into the windowed amplitude. The "
@@ -190,16 +185,14 @@ def claim_dac_error(c: ClaimInput) -> Claim:
 
 def claim_offsets(c: ClaimInput) -> Claim:
     """2. Offsets < 1 %."""
-    rows = c.rows
-    loads = c.loads
-    off = {v: abs_max(select(rows, v), "rel_offset") for v in ("dac_hamming", "dac_rect", "pi")}
+    off = {v: abs_max(select(c.rows, v), "rel_offset") for v in ("dac_hamming", "dac_rect", "pi")}
     vals = [v for v in off.values() if v is not None]
     ok2 = None if not vals else max(vals) < PAPER_MAX_OFFSET
     return Claim(
         "offsets",
         "Relative offsets < 1 % for both PI and DAC (section IV-D).",
         verdict(ok2),
-        {f"worst_abs_rel_offset_{k}": v for k, v in off.items()} | {"loads_n": loads},
+        {f"worst_abs_rel_offset_{k}": v for k, v in off.items()} | {"loads_n": c.loads},
         f"Worst |offset| over all runs and loads: DAC Hamming "
         f"{pct(off['dac_hamming'], 3).lstrip('+')}, DAC rect "
         f"{pct(off['dac_rect'], 3).lstrip('+')}, PI {pct(off['pi'], 3).lstrip('+')}. The "
@@ -225,14 +218,8 @@ def _pi_pole_real_parts(pi_g: dict[str, float], lin6: list[LinEntry]) -> tuple[f
 
 def claim_pi_trend(c: ClaimInput) -> Claim:
     """3. PI error grows with frequency and amplitude, up to 80 % at 60 Hz."""
-    result = c.result
-    base_load = c.base_load
-    lin6 = c.lin6
-    pi6 = c.pi6
-    amps = c.amps
-    freqs = c.freqs
-    pi_errs = grid_errors(pi6)
-    by_f, by_a = trends(pi_errs, freqs, amps)
+    pi_errs = grid_errors(c.pi6)
+    by_f, by_a = trends(pi_errs, c.freqs, c.amps)
     errs = list(pi_errs.values())
     max60 = max((e for (f, _), e in pi_errs.items() if f == 60.0), default=None)
     grows_f = bool(by_f) and all(v == "increasing" for v in by_f.values())
@@ -240,14 +227,14 @@ def claim_pi_trend(c: ClaimInput) -> Claim:
     lin_dev = max(
         (
             abs(e["pi_linear_error"] - e["pi_simulated_error"])
-            for e in lin6
+            for e in c.lin6
             if e["pi_simulated_error"] is not None
         ),
         default=None,
     )
-    res_hz = [e["resonance_hz"] for e in lin6]
-    free_re, lin_re = _pi_pole_real_parts(result["tuning"]["pi"]["gains"], lin6)
-    keq = [e["k_eq_n_per_m"] for e in lin6]
+    res_hz = [e["resonance_hz"] for e in c.lin6]
+    free_re, lin_re = _pi_pole_real_parts(c.result["tuning"]["pi"]["gains"], c.lin6)
+    keq = [e["k_eq_n_per_m"] for e in c.lin6]
     ok3: bool | None = None if not errs else (grows_f and grows_a)
     mixed = [f"{a:g} µm" for a, v in by_f.items() if v == "mixed"]
     return Claim(
@@ -269,7 +256,7 @@ def claim_pi_trend(c: ClaimInput) -> Claim:
         },
         (
             f"PI falls short of the target by {pct(min(errs) if errs else None, 1)[1:]} to "
-            f"{pct(max(errs) if errs else None, 1)[1:]} at {base_load:g} N; at 60 Hz by at "
+            f"{pct(max(errs) if errs else None, 1)[1:]} at {c.base_load:g} N; at 60 Hz by at "
             f"most {pct(max60, 1)[1:]}, far from 80 %. |error| decreases with frequency at "
             f"{count(by_f, 'decreasing')} amplitudes"
             + (f" (not monotonic at {', '.join(mixed)})" if mixed else "")
@@ -299,27 +286,24 @@ def claim_pi_trend(c: ClaimInput) -> Claim:
 
 def claim_pr_unstable(c: ClaimInput) -> Claim:
     """4. PR unstable."""
-    result = c.result
-    lin6 = c.lin6
-    runs = c.runs
-    pr = runs["pr"]
-    free = runs["pr_friction_free"]
+    pr = c.runs["pr"]
+    free = c.runs["pr_friction_free"]
     pr_err = pr["figures"]["rel_amplitude_error"]
     pr_conv = pr_err is not None and abs(pr_err) < 0.01 and not pr["figures"]["tripped"]
     free_grew = bool(free["figures"]["tripped"]) or (
         (free["summary"].get("amplitude_um") or 0.0) > 2.0 * FIG9_AMPLITUDE_UM
     )
-    fig14 = result["fig14"]
+    fig14 = c.result["fig14"]
     f14 = {f"{r['frequency_hz']:g}": r["figures"]["rel_amplitude_error"] for r in fig14}
     f14_conv = [e is not None and abs(e) < 0.01 for e in f14.values()]
     lin50 = [
         e
-        for e in lin6
+        for e in c.lin6
         if e["frequency_hz"] == FIG9_FREQUENCY_HZ and e["amplitude_um"] == FIG9_AMPLITUDE_UM
     ]
     pr_lin = lin50[0]["pr"] if lin50 else None
-    drifts = [e["pr"]["drift_per_unit_ki"] for e in lin6]
-    drifts_free = [e["pr_friction_free"]["drift_per_unit_ki"] for e in lin6]
+    drifts = [e["pr"]["drift_per_unit_ki"] for e in c.lin6]
+    drifts_free = [e["pr_friction_free"]["drift_per_unit_ki"] for e in c.lin6]
     ok4: bool | None = (not pr_conv) and not any(f14_conv)
     env = pr["envelope"]
     free_tau = free["linear"]["predicted_tau_s"]
@@ -391,22 +375,15 @@ class ThdAtFrequency(TypedDict):
 
 def claim_thd(c: ClaimInput) -> Claim:
     """5. THD: PI lower at 30 Hz, DAC lower at higher frequencies."""
-    result = c.result
-    lin6 = c.lin6
-    dh = c.dh
-    pi6 = c.pi6
-    amps = c.amps
-    freqs = c.freqs
-    res_hz = c.res_hz
     thd_cmp: dict[str, ThdAtFrequency] = {}
-    for f in freqs:
+    for f in c.freqs:
         pairs = []
-        for a in amps:
-            p_ = [r for r in pi6 if r["frequency_hz"] == f and r["amplitude_um"] == a]
-            d_ = [r for r in dh if r["frequency_hz"] == f and r["amplitude_um"] == a]
+        for a in c.amps:
+            p_ = [r for r in c.pi6 if r["frequency_hz"] == f and r["amplitude_um"] == a]
+            d_ = [r for r in c.dh if r["frequency_hz"] == f and r["amplitude_um"] == a]
             if p_ and d_ and p_[0]["thd"] is not None and d_[0]["thd"] is not None:
                 pairs.append((p_[0]["thd"], d_[0]["thd"]))
-        s3 = [e["pi_sensitivity_harmonics_2_4"][1] for e in lin6 if e["frequency_hz"] == f]
+        s3 = [e["pi_sensitivity_harmonics_2_4"][1] for e in c.lin6 if e["frequency_hz"] == f]
         thd_cmp[f"{f:g}"] = {
             "pi_lower_count": sum(1 for p, d in pairs if p < d),
             "n": len(pairs),
@@ -419,7 +396,7 @@ def claim_thd(c: ClaimInput) -> Claim:
     c30 = None if not at30 or not at30["n"] else at30["pi_lower_count"] > at30["n"] / 2
     chigh = None if not high else all(v["pi_lower_count"] < v["n"] / 2 for v in high)
     ok5 = None if c30 is None or chigh is None else (c30 and chigh)
-    pi_best = result["tuning"]["pi"]["best"]
+    pi_best = c.result["tuning"]["pi"]["best"]
     pi_thd_iv = pi_best["figures"]["thd"] if pi_best else None
     means = {
         k: (v["pi_thd_mean"], v["dac_thd_mean"])
@@ -455,8 +432,8 @@ def claim_thd(c: ClaimInput) -> Claim:
             + (f" (there by at most {gap_pi:.2f} percentage points)" if gap_pi is not None else "")
             + ". Why: the symmetric friction makes mostly odd harmonics. Both THDs "
             "fall with frequency because the harmonics move above the "
-            f"{num(min(res_hz) if res_hz else None, '.3g')}-"
-            f"{num(max(res_hz) if res_hz else None, '.3g')} Hz resonance of the "
+            f"{num(min(c.res_hz) if c.res_hz else None, '.3g')}-"
+            f"{num(max(c.res_hz) if c.res_hz else None, '.3g')} Hz resonance of the "
             "friction-loaded shaft, where G(s) rolls off (at 30 Hz, 2f and 3f bracket it). "
             "DAC adds a pure sine, so at the harmonics the "
             "plant runs open loop. PI feeds them back through S = 1/(1 + C G), and with the "
@@ -519,11 +496,7 @@ def claim_dac_10n(c: ClaimInput) -> Claim:
 
 def claim_dac_trend(c: ClaimInput) -> Claim:
     """7. DAC error decreases as amplitude or frequency increase."""
-    dh = c.dh
-    amps = c.amps
-    freqs = c.freqs
-    worst_h = c.worst_h
-    d_by_f, d_by_a = trends(grid_errors(dh), freqs, amps)
+    d_by_f, d_by_a = trends(grid_errors(c.dh), c.freqs, c.amps)
     dec = [v == "decreasing" for v in list(d_by_f.values()) + list(d_by_a.values())]
     ok7 = None if not dec else all(dec)
     return Claim(
@@ -535,10 +508,10 @@ def claim_dac_trend(c: ClaimInput) -> Claim:
             "trend_with_amplitude_per_frequency": {str(k): v for k, v in d_by_a.items()},
             "decreasing_count": sum(dec),
             "sequences": len(dec),
-            "worst_abs_rel_error": worst_h,
+            "worst_abs_rel_error": c.worst_h,
         },
         f"Only {sum(dec)} of {len(dec)} rows/columns of the DAC error grid decrease. All "
-        f"errors are below {pct(worst_h, 4)[1:]}, the level of the 0.5 µm encoder and the "
+        f"errors are below {pct(c.worst_h, 4)[1:]}, the level of the 0.5 µm encoder and the "
         "estimator, so there is no systematic trend to compare; the paper's trend is that of "
         "noise-limited experimental errors, relatively smaller at larger amplitude.",
     )
@@ -565,8 +538,7 @@ def claim_effort_30hz(c: ClaimInput) -> Claim:
 
 def claim_poles(c: ClaimInput) -> Claim:
     """9. Linear analysis numbers (eq. (21), poles, Routh, PR Routh)."""
-    result = c.result
-    an = result["analysis"]
+    an = c.result["analysis"]
     poles_ti = [p[0] for p in an["poles_table_i"]]
     stable = all(p[0] < 0 for p in an["poles_table_i"])
     match = all(

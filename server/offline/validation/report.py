@@ -56,14 +56,14 @@ def _grid_markdown(t: TuningResult, keys: Sequence[str], top: int) -> str:
 
         def order(p: GridPoint) -> tuple[float, float]:
             f = p.figures
-            assert f.t_converge_s is not None and f.rel_amplitude_error is not None
-            return (f.t_converge_s, abs(f.rel_amplitude_error))
+            assert f["t_converge_s"] is not None and f["rel_amplitude_error"] is not None
+            return (f["t_converge_s"], abs(f["rel_amplitude_error"]))
 
     else:
 
         def order(p: GridPoint) -> tuple[float, float]:
-            assert p.figures.rel_amplitude_error is not None
-            return (abs(p.figures.rel_amplitude_error), 0.0)
+            assert p.figures["rel_amplitude_error"] is not None
+            return (abs(p.figures["rel_amplitude_error"]), 0.0)
 
     head = (
         "| " + " | ".join(keys) + " | error | offset | THD | t_conv (s) | peak (V) | ripple |\n"
@@ -75,9 +75,9 @@ def _grid_markdown(t: TuningResult, keys: Sequence[str], top: int) -> str:
         lines.append(
             "| "
             + " | ".join(f"{p.gains[k]:g}" for k in keys)
-            + f" | {pct(f.rel_amplitude_error, 4)} | {pct(f.rel_offset, 3)} | "
-            f"{pct(f.thd, 2).lstrip('+')} | {num(f.t_converge_s, '.4f')} | "
-            f"{f.max_abs_voltage_v:.2f} | {pct(f.envelope_ripple, 2).lstrip('+')} |"
+            + f" | {pct(f['rel_amplitude_error'], 4)} | {pct(f['rel_offset'], 3)} | "
+            f"{pct(f['thd'], 2).lstrip('+')} | {num(f['t_converge_s'], '.4f')} | "
+            f"{f['max_abs_voltage_v']:.2f} | {pct(f['envelope_ripple'], 2).lstrip('+')} |"
         )
     reasons: dict[str, int] = {}
     for p in t.grid:
@@ -109,8 +109,9 @@ def _pi_matrix_markdown(t: TuningResult) -> str:
             f = p.figures
             mark = "" if p.feasible else " ✗"
             cells.append(
-                f"{pct(f.rel_amplitude_error, 1)}, THD {pct(f.thd, 1).lstrip('+')}, "
-                f"rip {pct(f.envelope_ripple, 1).lstrip('+')}, {f.max_abs_voltage_v:.0f} V{mark}"
+                f"{pct(f['rel_amplitude_error'], 1)}, THD {pct(f['thd'], 1).lstrip('+')}, "
+                f"rip {pct(f['envelope_ripple'], 1).lstrip('+')}, "
+                f"{f['max_abs_voltage_v']:.0f} V{mark}"
             )
         lines.append(f"| {kp:g} | " + " | ".join(cells) + " |")
     return head + "\n".join(lines) + "\n"
@@ -161,9 +162,9 @@ def _md_tuning(result: ValidationResult, tun: TuningReport, add: Callable[[str],
         if t.best:
             f = t.best.figures
             figs = (
-                f"error {pct(f.rel_amplitude_error, 4)}, offset {pct(f.rel_offset, 3)}, "
-                f"THD {pct(f.thd, 2).lstrip('+')}, t_conv {num(f.t_converge_s, '.3f')} s, "
-                f"peak {f.max_abs_voltage_v:.2f} V"
+                f"error {pct(f['rel_amplitude_error'], 4)}, offset {pct(f['rel_offset'], 3)}, "
+                f"THD {pct(f['thd'], 2).lstrip('+')}, t_conv {num(f['t_converge_s'], '.3f')} s, "
+                f"peak {f['max_abs_voltage_v']:.2f} V"
             )
         else:
             figs = "no feasible point (defaults kept)"
@@ -201,7 +202,7 @@ def _md_grids(result: ValidationResult, tun: TuningReport, add: Callable[[str], 
     ]
     sat = sorted({p.gains["kp"] for p in tun.pi.grid if any("Vbus" in v for v in p.violations)})
     worst_rip = (
-        max((p.figures.envelope_ripple or 0.0) for p in ripple_only) if ripple_only else None
+        max((p.figures["envelope_ripple"] or 0.0) for p in ripple_only) if ripple_only else None
     )
     add(
         f"{len(ripple_only)} points fail only the envelope-ripple constraint (their THD is "
@@ -217,8 +218,8 @@ def _md_grids(result: ValidationResult, tun: TuningReport, add: Callable[[str], 
     for p in tun.pr.grid:
         f = p.figures
         add(
-            f"| {p.gains['ki']:g} | {pct(f.rel_amplitude_error, 3)} | "
-            f"{num(f.t_converge_s, '.2f')} | {f.max_abs_voltage_v:.2f} |"
+            f"| {p.gains['ki']:g} | {pct(f['rel_amplitude_error'], 3)} | "
+            f"{num(f['t_converge_s'], '.2f')} | {f['max_abs_voltage_v']:.2f} |"
         )
     add("")
     for n in tun.pr.notes:
@@ -226,9 +227,9 @@ def _md_grids(result: ValidationResult, tun: TuningReport, add: Callable[[str], 
     diverged = [
         p
         for p in tun.pr.grid
-        if p.figures.tripped
-        or p.figures.rel_amplitude_error is None
-        or p.figures.rel_amplitude_error > 0.5
+        if p.figures["tripped"]
+        or p.figures["rel_amplitude_error"] is None
+        or p.figures["rel_amplitude_error"] > 0.5
     ]
     add(
         f"\n{len(diverged)} of {len(tun.pr.grid)} resonant gains diverge at Table IV in this "

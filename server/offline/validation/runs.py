@@ -64,7 +64,7 @@ def run_condition(
         "amplitude_um": cond.amplitude_um,
         "normal_force_n": normal_force_n,
         "amplitude_measured_um": res.summary.get("amplitude_um"),
-        **fig.as_dict(),
+        **fig,
     }
     return row, res
 
@@ -142,7 +142,7 @@ def _pr_run(
     return {
         "frequency_hz": frequency_hz,
         "gains": dict(gains),
-        "figures": figures_of(res).as_dict(),
+        "figures": figures_of(res),
         "summary": res.summary,
         "trace": trace,
         "envelope": envelope_oscillation(trace["t_s"], trace["amplitude_um"], FIG9_AMPLITUDE_UM),
@@ -161,7 +161,7 @@ def _fig9_run(kind: ControllerKind, gains: dict[str, float], duration_s: float) 
     )
     return {
         "gains": dict(gains),
-        "figures": figures_of(res).as_dict(),
+        "figures": figures_of(res),
         "summary": res.summary,
         "trace": amplitude_trace(res),
         "settle_s": settle_time(res),

@@ -10,10 +10,10 @@ from typing import Any, Literal, NotRequired, TypedDict
 
 from server.offline.analysis import AnalysisSummary
 from server.offline.simulate import SimulationSummary
-from server.offline.tuning import FiguresJson, TuningReportJson
+from server.offline.tuning import Figures, TuningReportJson
 
 
-class TableRow(FiguresJson):
+class TableRow(Figures):
     """One Table III run: variant, condition, measured amplitude and its figures."""
 
     variant: str
@@ -76,7 +76,7 @@ class Fig9Run(TypedDict):
     """A DAC or PI run of Fig. 9."""
 
     gains: dict[str, float]
-    figures: FiguresJson
+    figures: Figures
     summary: SimulationSummary
     trace: Trace
     settle_s: float | None
@@ -87,7 +87,7 @@ class PrRun(TypedDict):
 
     frequency_hz: float
     gains: dict[str, float]
-    figures: FiguresJson
+    figures: Figures
     summary: SimulationSummary
     trace: Trace
     envelope: Envelope
