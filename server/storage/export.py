@@ -68,6 +68,8 @@ CYCLE_COLUMNS: tuple[tuple[str, int, str, str], ...] = (
     ("film_pct", 2, "%", "share of samples with the contact electrically open"),
     ("fluid_temperature_c", 3, "°C", "bath reading at the end of the cycle"),
 )
+#: The cycles export's own header items (CSV and Parquet): the units of its columns.
+CYCLE_ITEMS = (("units", "; ".join(f"{n} [{u or '1'}] {d}" for n, _, u, d in CYCLE_COLUMNS)),)
 
 #: Slow channel CSV / JSON columns (10 Hz): name, decimals, unit, description.
 SLOW_EXPORT_COLUMNS: tuple[tuple[str, int, str, str], ...] = (
@@ -184,15 +186,20 @@ def describe_run_detail(row: Row[Any]) -> RunDetail:
     return RunDetail.model_validate(clean_json(out))
 
 
-def _header(row: Row[Any], kind: str, items: Sequence[tuple[str, str]]) -> str:
-    return comment_lines(header_items(row, kind, items))
+def _header(row: Row[Any], kind: str, items: Sequence[tuple[str, str]], live: bool) -> str:
+    return comment_lines(header_items(row, kind, items, live))
+
+
+#: The last header item of an export of a run still being recorded.
+LIVE_ITEM = ("live", "run still going: exported up to the last flush")
 
 
 def header_items(
-    row: Row[Any], kind: str, items: Sequence[tuple[str, str]]
+    row: Row[Any], kind: str, items: Sequence[tuple[str, str]], live: bool = False
 ) -> list[tuple[str, str]]:
     """The (key, value) pairs an export starts with: the run, its spec and outcome, then
-    ``items`` (the CSV's ``#`` lines, the Parquet schema's key-value metadata)."""
+    ``items``, then :data:`LIVE_ITEM` if ``live`` (the CSV's ``#`` lines, the Parquet
+    schema's key-value metadata)."""
     outcome = row.state + (f" ({row.reason})" if row.reason else "")
     base = [
         ("HFRR Dashboard run export", kind),
@@ -224,7 +231,7 @@ def header_items(
         verdicts = "; ".join(v.get("text", "") for v in res.get("verdicts", []))
         base.append(("result", f"{res.get('result_basis')} {res.get('result_um')} um; {verdicts}"))
         base.append(("result_json", row.result_json))
-    return [*base, *items]
+    return [*base, *items, *([LIVE_ITEM] if live else [])]
 
 
 def _num(v: Any, digits: int, missing: str = "not measured") -> str:
@@ -298,7 +305,7 @@ def _samples_csv(
 ) -> Iterator[bytes]:
     with SampleExport(row, data_dir, window) as ex:
         names = [c.name for c in ex.columns]
-        head = _header(row, "raw samples", ex.items(live)) + csv_line(names)
+        head = _header(row, "raw samples", ex.items(), live) + csv_line(names)
         yield head.encode()
         decimals = [c.decimals for c in ex.columns]
         for block in ex.blocks(rows_per_chunk):
@@ -331,7 +338,7 @@ class SampleExport:
         if self.reader is not None:
             self.reader.close()
 
-    def items(self, live: bool) -> list[tuple[str, str]]:
+    def items(self) -> list[tuple[str, str]]:
         """Header items of the samples export (rate, decimation, window, units)."""
         units = "; ".join(
             f"{c.name} [{c.unit or '1'}] {describe(c.name)}".rstrip() for c in self.columns
@@ -347,8 +354,6 @@ class SampleExport:
             ),
             ("units", units),
         ]
-        if live:
-            items.append(("live", "run still going: exported up to the last flush"))
         return items
 
     def blocks(self, min_rows: int) -> Iterator[np.ndarray]:
@@ -409,11 +414,8 @@ def iter_cycles_csv(
     db: RunDatabase, row: Row[Any], *, live: bool = False, page: int = 50_000
 ) -> Iterator[bytes]:
     """The per-cycle metrics CSV of a run, a page of cycles at a time."""
-    units = "; ".join(f"{n} [{u or '1'}] {d}" for n, _, u, d in CYCLE_COLUMNS)
-    items = [("units", units)]
-    if live:
-        items.append(("live", "run still going: exported up to the last flush"))
-    yield (_header(row, "cycles", items) + csv_line([c[0] for c in CYCLE_COLUMNS])).encode()
+    head = _header(row, "cycles", CYCLE_ITEMS, live) + csv_line([c[0] for c in CYCLE_COLUMNS])
+    yield head.encode()
     decimals = [c[1] for c in CYCLE_COLUMNS]
     after = -1
     while True:
@@ -468,10 +470,8 @@ def iter_slow_csv(row: Row[Any], data_dir: Path, *, live: bool = False) -> Itera
     cols = open_slow(row, data_dir)
     if cols is None:
         items.append(("slow_channels", "none recorded (the rig has no temperature channel)"))
-    if live:
-        items.append(("live", "run still going: exported up to the last flush"))
     names = [c[0] for c in SLOW_EXPORT_COLUMNS]
-    yield (_header(row, "slow channels", items) + csv_line(names)).encode()
+    yield (_header(row, "slow channels", items, live) + csv_line(names)).encode()
     if cols is None or cols["t_s"].size == 0:
         return
     t0 = run_origin(row, float(cols["t_s"][0]))

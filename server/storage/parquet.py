@@ -25,6 +25,7 @@ from sqlalchemy.engine import Row
 from server.storage.db import RunDatabase
 from server.storage.export import (
     CYCLE_COLUMNS,
+    CYCLE_ITEMS,
     WHOLE_RUN,
     SampleExport,
     SampleWindow,
@@ -111,7 +112,7 @@ def iter_samples_parquet(
     """The samples of a run in ``window`` as a Parquet file, in pieces (one row group each)."""
     with SampleExport(row, data_dir, window) as ex:
         fields = [_field(c.name, pa.float64(), c.unit, describe(c.name)) for c in ex.columns]
-        meta = _metadata(header_items(row, "raw samples", ex.items(live)))
+        meta = _metadata(header_items(row, "raw samples", ex.items(), live))
         schema = pa.schema(fields, metadata=meta)
         names = [c.name for c in ex.columns]
         groups = (dict(zip(names, b, strict=True)) for b in ex.blocks(rows_per_group))
@@ -123,15 +124,11 @@ def iter_cycles_parquet(
     db: RunDatabase, row: Row[Any], *, live: bool = False, page: int = CYCLES_PER_GROUP
 ) -> Iterator[bytes]:
     """The per-cycle metrics of a run as a Parquet file (``index`` int64, the rest float64)."""
-    units = "; ".join(f"{n} [{u or '1'}] {d}" for n, _, u, d in CYCLE_COLUMNS)
-    items = [("units", units)]
-    if live:
-        items.append(("live", "run still going: exported up to the last flush"))
     fields = [
         _field(n, pa.int64() if n == "index" else pa.float64(), u, d)
         for n, _, u, d in CYCLE_COLUMNS
     ]
-    schema = pa.schema(fields, metadata=_metadata(header_items(row, "cycles", items)))
+    schema = pa.schema(fields, metadata=_metadata(header_items(row, "cycles", CYCLE_ITEMS, live)))
     names = [c[0] for c in CYCLE_COLUMNS]
 
     def groups() -> Iterator[dict[str, np.ndarray]]:
