@@ -417,13 +417,19 @@ def iter_cycles_csv(
     head = _header(row, "cycles", CYCLE_ITEMS, live) + csv_line([c[0] for c in CYCLE_COLUMNS])
     yield head.encode()
     decimals = [c[1] for c in CYCLE_COLUMNS]
+    for cols in cycle_pages(db, row.id, page):
+        yield format_rows([cols[c[0]].astype(np.float64) for c in CYCLE_COLUMNS], decimals)
+
+
+def cycle_pages(db: RunDatabase, run_id: str, page: int) -> Iterator[dict[str, np.ndarray]]:
+    """A run's cycles as columns, ``page`` cycles at a time (``index`` = ``idx``)."""
     after = -1
     while True:
-        cols = db.cycle_arrays(row.id, after, page)
+        cols = db.cycle_arrays(run_id, after, page)
         if cols["idx"].size == 0:
             return
         cols["index"] = cols["idx"]
-        yield format_rows([cols[c[0]].astype(np.float64) for c in CYCLE_COLUMNS], decimals)
+        yield cols
         after = int(cols["idx"][-1])
 
 

@@ -29,6 +29,7 @@ from server.storage.export import (
     WHOLE_RUN,
     SampleExport,
     SampleWindow,
+    cycle_pages,
     describe,
     header_items,
 )
@@ -130,16 +131,6 @@ def iter_cycles_parquet(
     ]
     schema = pa.schema(fields, metadata=_metadata(header_items(row, "cycles", CYCLE_ITEMS, live)))
     names = [c[0] for c in CYCLE_COLUMNS]
-
-    def groups() -> Iterator[dict[str, np.ndarray]]:
-        after = -1
-        while True:
-            cols = db.cycle_arrays(row.id, after, page)
-            if cols["idx"].size == 0:
-                return
-            cols["index"] = cols["idx"]
-            yield {n: cols[n] for n in names}
-            after = int(cols["idx"][-1])
-
+    groups = ({n: cols[n] for n in names} for cols in cycle_pages(db, row.id, page))
     empty = {n: np.zeros(0, dtype=np.int64 if n == "index" else np.float64) for n in names}
-    yield from _stream(schema, groups(), empty)
+    yield from _stream(schema, groups, empty)
