@@ -12,7 +12,7 @@ from datetime import datetime
 from typing import Literal
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
 #: Conformance status of one condition row (the codes of ``server.recipes`` conformance).
 ConditionStatus = Literal["in_band", "out_of_band", "not_measured", "no_samples", "no_tolerance"]
@@ -47,21 +47,13 @@ class Series:
     band_low: float | None = None
     band_high: float | None = None
 
-    def __init__(
-        self,
-        t_s: ArrayLike,
-        values: ArrayLike,
-        band_low: float | None = None,
-        band_high: float | None = None,
-    ) -> None:
-        t = np.asarray(t_s, dtype=np.float64).reshape(-1)
-        v = np.asarray(values, dtype=np.float64).reshape(-1)
+    def __post_init__(self) -> None:
+        t = np.asarray(self.t_s, dtype=np.float64).reshape(-1)
+        v = np.asarray(self.values, dtype=np.float64).reshape(-1)
         if t.shape != v.shape:
             raise ValueError(f"series: {t.size} times but {v.size} values")
         object.__setattr__(self, "t_s", t)
         object.__setattr__(self, "values", v)
-        object.__setattr__(self, "band_low", band_low)
-        object.__setattr__(self, "band_high", band_high)
 
 
 @dataclass(frozen=True)
