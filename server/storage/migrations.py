@@ -9,8 +9,8 @@ code is refused rather than guessed at.
 
 Why not Alembic: the schema is three tables, migrations must run unattended at every start
 of the server (no ``alembic upgrade`` step for the operator), and this is ~60 lines that a
-test exercises end to end. Each migration keeps its own frozen table declarations (rows of
-columns); never edit an applied migration, add the next one.
+test exercises end to end. Each migration keeps its own frozen table declarations (a line of
+text a column, read by :func:`_table`); never edit an applied migration, add the next one.
 """
 
 from __future__ import annotations
