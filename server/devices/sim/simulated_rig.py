@@ -12,12 +12,12 @@ coil off between tests). ``poll`` produces the samples that are due at wall-cloc
 the kernel goes, in blocks of ``max_fast_block_s`` of simulated time (``max_drive_block_s``
 once the drive runs: per-block work is then amortised over more samples; the heating
 phase and the centring move keep the shorter blocks, so phase changes happen as
-promptly as before). While the drive runs at ``speed=None`` the rig computes one block
-ahead on a thread of its own (the kernel runs without the GIL, so it overlaps the caller's
-work on the block it has); a command (stop, close) drops that block undelivered, so no
-sample computed after a stop decision is ever seen (the plant has run on for that block:
-the next samples continue from there, the sample counter jumps, and the predicted scar
-stays that of the last delivered sample). Meanwhile the interpreter's thread switch
+promptly as before). While the drive runs at ``speed=None`` the rig computes
+:data:`AHEAD_BLOCKS` blocks ahead on a thread of its own (the kernel runs without the GIL,
+so it overlaps the caller's work on the block it has); a command (stop, close) drops those
+blocks undelivered, so no sample computed after a stop decision is ever seen (the plant has
+run on for them: the next samples continue from there, the sample counter jumps, and the
+predicted scar stays that of the last delivered sample). Meanwhile the interpreter's thread switch
 interval is :data:`AHEAD_SWITCH_INTERVAL_S` (restored by ``close``): with the default 5 ms
 the kernel's thread, back from a block, waited up to 5 ms for the GIL while the worker and
 the recorder ran Python. A block produced more
@@ -30,6 +30,7 @@ from __future__ import annotations
 import sys
 import threading
 import time
+from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
@@ -54,6 +55,9 @@ from server.params import LoadSplit, PlantParams, RigParams
 
 #: Thread switch interval while blocks are computed ahead, s (the interpreter's default: 5 ms).
 AHEAD_SWITCH_INTERVAL_S = 5e-4
+#: Blocks computed ahead at ``speed=None`` (two: the thread starts the next block as soon as
+#: one is done, instead of when the caller takes it; each hand-over cost ~1 ms of idle).
+AHEAD_BLOCKS = 2
 
 
 def _idle_controller(period_s: float) -> Controller:
@@ -100,10 +104,10 @@ class SimulatedRig:
         self._started = False
         self._bench: TriboBench | None = None
         self._scar: dict[str, float] | None = None
-        self._ahead: Future[SampleBlock] | None = None
+        #: blocks computed ahead, oldest first: (the scar before the block, the block or None
+        #: when the drive had ended before it was due)
+        self._ahead: deque[Future[tuple[dict[str, float] | None, SampleBlock | None]]] = deque()
         self._ahead_pool: ThreadPoolExecutor | None = None
-        #: the scar at the last delivered sample while a block is computed ahead
-        self._scar_delivered: dict[str, float] | None = None
         self._scar_pinned = False
         self._switch_interval_s: float | None = None
         self._motion = MotionState(False)
@@ -260,11 +264,12 @@ class SimulatedRig:
             return self._scar
 
     def poll(self, timeout_s: float) -> SampleBlock | None:
-        ahead, self._ahead = self._ahead, None
-        if ahead is not None:
-            block = ahead.result()
-            self._compute_ahead()
-            return block
+        if self._ahead:
+            _, ahead = self._ahead.popleft().result()
+            if ahead is not None:
+                self._compute_ahead()
+                return ahead
+            self._drop_ahead()  # the drive ended (a trip) before those blocks were due
         deadline = time.monotonic() + max(0.0, timeout_s)
         while True:
             with self._lock:
@@ -282,31 +287,41 @@ class SimulatedRig:
         return block
 
     def _compute_ahead(self) -> None:
-        """At ``speed=None`` while the drive runs: start computing the next block."""
+        """At ``speed=None`` while the drive runs: keep :data:`AHEAD_BLOCKS` blocks being
+        computed (the one thread runs them in order, so it never waits for the caller)."""
         if not (self.speed is None and self._driving and self._centring is None):
             return
         if self._ahead_pool is None:
             self._ahead_pool = ThreadPoolExecutor(1, thread_name_prefix="hfrr-sim-ahead")
             self._switch_interval_s = sys.getswitchinterval()
             sys.setswitchinterval(min(self._switch_interval_s, AHEAD_SWITCH_INTERVAL_S))
-        self._ahead = self._ahead_pool.submit(self._produce_ahead)
+        while len(self._ahead) < AHEAD_BLOCKS:
+            self._ahead.append(self._ahead_pool.submit(self._produce_ahead))
 
-    def _produce_ahead(self) -> SampleBlock:
+    def _produce_ahead(self) -> tuple[dict[str, float] | None, SampleBlock | None]:
         with self._lock:
             sim = self._require()
             bench = self._bench
-            self._scar_delivered = bench.wear_scar_um() if bench is not None else self._scar
-            return self._produce(sim, self._due(sim, time.monotonic()))
+            scar = bench.wear_scar_um() if bench is not None else self._scar
+            if not (self._driving and self._centring is None):
+                return scar, None
+            return scar, self._produce(sim, self._due(sim, time.monotonic()))
 
     def _drop_ahead(self) -> None:
-        """Wait for the block being computed ahead and drop it (see the module docstring)."""
-        ahead, self._ahead = self._ahead, None
-        if ahead is None:
-            return
-        ahead.exception()  # its error, if any, is the dropped block's
-        with self._lock:
-            self._scar = self._scar_delivered
-            self._scar_pinned = True
+        """Drop the blocks computed ahead, waiting for the one under way (see the module
+        docstring); the scar stays that of the last delivered sample."""
+        ahead, self._ahead = self._ahead, deque()
+        scar: dict[str, float] | None = None
+        ran = False
+        for fut in ahead:
+            if fut.cancel():
+                continue
+            if fut.exception() is None and not ran:  # its error, if any, is a dropped block's
+                scar, ran = fut.result()[0], True
+        if ran:
+            with self._lock:
+                self._scar = scar
+                self._scar_pinned = True
 
     def health(self) -> RigHealth:
         with self._lock:
