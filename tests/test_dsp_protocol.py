@@ -912,26 +912,37 @@ def test_every_layout_field_is_a_row_of_the_document(layout: p.Layout) -> None:
     ("layout", "size"),
     [
         (p.HEADER_LAYOUT, p.HEADER_LEN),
-        (p.HELLO_LAYOUT, p.Hello.PAYLOAD_LEN),
-        (p.CONFIGURE_LAYOUT, p.Configure.PAYLOAD_LEN),
-        (p.HEARTBEAT_LAYOUT, p.Heartbeat.PAYLOAD_LEN),
+        (p.Hello.LAYOUT, 41),
+        (p.Configure.LAYOUT, 64),
+        (p.Heartbeat.LAYOUT, 1),
         (p.SAMPLES_HEAD_LAYOUT, p.SAMPLES_HEAD_LEN),
         (p.SAMPLE_RECORD_LAYOUT, p.SAMPLE_RECORD_LEN),
-        (p.SLOW_LAYOUT, p.Slow.PAYLOAD_LEN),
-        (p.CENTRING_LAYOUT, p.Centring.PAYLOAD_LEN),
-        (p.STATUS_LAYOUT, p.Status.PAYLOAD_LEN),
-        (p.ACK_LAYOUT, p.Ack.PAYLOAD_LEN),
-        (p.NACK_LAYOUT, p.Nack.PAYLOAD_LEN),
+        (p.Slow.LAYOUT, 32),
+        (p.Centring.LAYOUT, 30),
+        (p.Status.LAYOUT, 20),
+        (p.Ack.LAYOUT, 5),
+        (p.Nack.LAYOUT, 8),
     ],
     ids=lambda v: getattr(v, "name", str(v)),
 )
 def test_messages_are_sized_by_their_layout(layout: p.Layout, size: int) -> None:
     assert layout.size == size
+    assert p.LAYOUTS[layout.name] is layout
     assert all(f.code in p.STRUCT_CODES and f.unit and f.description for f in layout.fields)
 
 
+@pytest.mark.parametrize(
+    "cls",
+    [p.Hello, p.Configure, p.Heartbeat, p.Slow, p.Centring, p.Status, p.Ack, p.Nack],
+    ids=lambda c: c.__name__,
+)
+def test_fixed_messages_take_the_layout_of_their_type(cls: type) -> None:
+    assert cls.LAYOUT is p.LAYOUTS[cls.TYPE.name]
+    assert cls.PAYLOAD_LEN == cls.LAYOUT.size
+
+
 def test_field_at_names_every_byte_of_configure() -> None:
-    lay = p.CONFIGURE_LAYOUT
+    lay = p.Configure.LAYOUT
     assert [lay.field_at(b) for b in (0, 1, 2, 3, 24, 27, 44, 47, 48, 52, 56, 63)] == [
         "controller",
         "flags",
@@ -954,7 +965,7 @@ def test_configure_nacks_name_the_offset_of_the_layout() -> None:
     for name in ("frequency_hz", "travel_limit_m", "voltage_limit_v", "temperature_limit_c"):
         with pytest.raises(p.ProtocolError) as err:
             p.Configure(**{"controller": p.ControllerCode.DAC, "frequency_hz": 50.0, name: -1.0})
-        assert err.value.detail == p.CONFIGURE_LAYOUT.offset(name)
+        assert err.value.detail == p.Configure.LAYOUT.offset(name)
 
 
 def test_controller_map_is_one_to_one_and_matches_the_capability_bits() -> None:

@@ -11,7 +11,6 @@ from pydantic import ValidationError
 
 from server.controllers.gains import ControllerKind, parse_gains
 from server.devices.dsp.protocol import (
-    CONFIGURE_LAYOUT,
     CONTROLLER_KINDS,
     CRC_LEN,
     HEADER,
@@ -108,7 +107,7 @@ MAX_HEARTBEAT_TIMEOUT_MS: Final = 60_000
 
 def _offset(name: str) -> int:
     """CONFIGURE payload offset of field ``name`` (for NACK bad_value details)."""
-    return CONFIGURE_LAYOUT.offset(name)
+    return Configure.LAYOUT.offset(name)
 
 
 def configure_gains(c: Configure) -> Any:

@@ -16,12 +16,14 @@ of 0.5 um). This module does no I/O: it turns messages into bytes and bytes into
 
 from __future__ import annotations
 
+import json
 import math
 import struct
 import zlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from enum import Enum, IntEnum, IntFlag
+from pathlib import Path
 from types import MappingProxyType
 from typing import Any, ClassVar, Final, NamedTuple, Self, TypeAlias
 
@@ -112,141 +114,25 @@ class Layout:
         return np.dtype([(f.name, "<" + STRUCT_CODES[f.code]) for f in self.fields])
 
 
-HEADER_LAYOUT: Final = Layout(
-    "HEADER",
-    (
-        ("version", "B", "-", "protocol version of the frame"),
-        ("msg_type", "B", "MsgType", "message type"),
-        ("payload_len", "H", "bytes", "payload length"),
-        ("seq", "I", "count", "sequence number, per direction, wraps at 2^32"),
-    ),
-)
-HELLO_LAYOUT: Final = Layout(
-    "HELLO",
-    (
-        ("protocol_version", "B", "-", "version the DSP speaks"),
-        ("firmware_id", "32s", "ASCII", "printable ASCII, NUL-padded"),
-        ("capabilities", "I", "Capability", "capability bits"),
-        ("sample_rate_hz", "I", "Hz", "control loop rate"),
-    ),
-)
-CONFIGURE_LAYOUT: Final = Layout(
-    "CONFIGURE",
-    (
-        ("controller", "B", "ControllerCode", "controller to run"),
-        ("flags", "B", "ConfigFlags", "anti-windup, window"),
-        ("decimation", "H", "count", "send every n-th control sample (>= 1)"),
-        ("heartbeat_timeout_ms", "I", "ms", "watchdog timeout (>= 1)"),
-        ("kp", "f", "V/m", "proportional gain (>= 0)"),
-        ("ki", "f", "V/(m s) or V/m", "integral gain; PR: resonant gain, V/m (>= 0)"),
-        ("kpb", "f", "V/m", "DAC offset proportional gain (>= 0)"),
-        ("kib", "f", "V/(m s)", "DAC offset integral gain (>= 0)"),
-        ("frequency_hz", "f", "Hz", "drive/reference frequency (> 0)"),
-        ("amplitude_m", "f", "m", "target amplitude (0 <= a <= travel_limit_m)"),
-        ("voltage_amplitude_v", "f", "V", "open-loop sine amplitude (<= voltage_limit_v)"),
-        ("ramp_s", "f", "s", "soft ramp of the target and of the ramp-down (>= 0)"),
-        ("travel_limit_m", "f", "m", "|position| trip level (> 0)"),
-        ("voltage_limit_v", "f", "V", "output clamp (> 0)"),
-        ("heater_setpoint_c", "f", "degC", "bath setpoint (HEATER flag set; else ignored, >= 0)"),
-        ("temperature_limit_c", "f", "degC", "hard over-temperature trip level (> 0)"),
-        ("heater_kp_per_k", "f", "1/K", "heater PI proportional gain, duty per K (>= 0)"),
-        ("heater_ti_s", "f", "s", "heater PI integral time (> 0)"),
-    ),
-)
-HEARTBEAT_LAYOUT: Final = Layout(
-    "HEARTBEAT", (("flags", "B", "HeartbeatFlags", "HELLO / STATUS requests"),)
-)
-SAMPLES_HEAD_LAYOUT: Final = Layout(
-    "SAMPLES_HEAD",
-    (
-        ("first_sample_index", "Q", "count", "control tick of the first record since START"),
-        ("count", "H", "count", "records in the page (1..50)"),
-        ("decimation", "H", "count", "decimation factor in effect"),
-    ),
-)
-SAMPLE_RECORD_LAYOUT: Final = Layout(
-    "SAMPLE_RECORD",
-    (
-        ("position_counts", "i", "0.5 um", "encoder position, counts of POSITION_COUNT_M"),
-        ("voltage_v", "f", "V", "applied coil voltage"),
-        ("friction_n", "f", "N", "friction force"),
-        ("normal_force_n", "f", "N", "normal force"),
-        ("amplitude_m", "f", "m", "DSP's estimated oscillation amplitude"),
-        ("contact_potential_v", "f", "V", "ball-disc contact potential (0 = metal contact)"),
-    ),
-)
-SLOW_LAYOUT: Final = Layout(
-    "SLOW",
-    (
-        ("sample_index", "Q", "count", "control tick since START of these readings"),
-        ("motion_start_index", "Q", "count", "tick of the first driven tick; 2^64-1: not yet"),
-        ("fluid_temperature_c", "f", "degC", "bath (fluid) temperature; NaN: not measured"),
-        ("heater_duty", "f", "1", "heater duty the loop commanded, 0..1"),
-        ("ambient_temperature_c", "f", "degC", "air temperature; NaN: not measured"),
-        ("ambient_rh_pct", "f", "%", "air relative humidity; NaN: not measured"),
-    ),
-)
-CENTRING_LAYOUT: Final = Layout(
-    "CENTRING",
-    (
-        ("start_index", "Q", "count", "control tick since START of the move's first tick"),
-        ("drive_index", "Q", "count", "drive's first tick (= motion_start_index); 2^64-1: moving"),
-        ("start_offset_m", "f", "m", "measured position at the move's start"),
-        ("offset_m", "f", "m", "measured position at its end"),
-        ("holding_v", "f", "V", "centring PI's holding voltage (integral share) at its end"),
-        ("result", "B", "CentringResult", "centred, or the timeout ended it"),
-        ("bursts", "B", "count", "relaxation bursts run"),
-    ),
-)
-STATUS_LAYOUT: Final = Layout(
-    "STATUS",
-    (
-        ("state", "B", "State", "DSP state"),
-        ("flags", "B", "StatusFlags", "configured, output active"),
-        ("trip_mask", "H", "Trip", "latched trip bits (non-zero exactly when TRIPPED)"),
-        ("rx_errors", "I", "count", "host frames rejected since boot (saturates)"),
-        ("samples_sent", "Q", "count", "records sent since the last START"),
-        ("samples_dropped", "I", "count", "records produced but not sent (TX full)"),
-    ),
-)
-ACK_LAYOUT: Final = Layout(
-    "ACK",
-    (
-        ("acked_seq", "I", "count", "header seq of the accepted command"),
-        ("acked_type", "B", "MsgType", "type of the accepted command"),
-    ),
-)
-NACK_LAYOUT: Final = Layout(
-    "NACK",
-    (
-        ("acked_seq", "I", "count", "header seq of the rejected command"),
-        ("acked_type", "B", "MsgType", "type of the rejected command"),
-        ("error", "B", "ErrorCode", "why"),
-        ("detail", "H", "-", "BAD_VALUE: payload offset; BAD_LENGTH: length received"),
-    ),
-)
-#: Every fixed layout by name, in wire order of the document. START and STOP have no payload;
-#: START_MOTION too; a SAMPLES payload is SAMPLES_HEAD followed by ``count`` SAMPLE_RECORDs;
-#: every frame ends
-#: with a u32 CRC-32.
-LAYOUTS: Final = MappingProxyType(
-    {
-        lay.name: lay
-        for lay in (
-            HEADER_LAYOUT,
-            HELLO_LAYOUT,
-            CONFIGURE_LAYOUT,
-            HEARTBEAT_LAYOUT,
-            SAMPLES_HEAD_LAYOUT,
-            SAMPLE_RECORD_LAYOUT,
-            SLOW_LAYOUT,
-            CENTRING_LAYOUT,
-            STATUS_LAYOUT,
-            ACK_LAYOUT,
-            NACK_LAYOUT,
-        )
-    }
-)
+def _load_layouts() -> MappingProxyType[str, Layout]:
+    """Every fixed layout of :data:`LAYOUTS_PATH`, by name, in the file's order."""
+    table = json.loads(LAYOUTS_PATH.read_text(encoding="utf-8"))
+    return MappingProxyType(
+        {name: Layout(name, tuple(tuple(row) for row in rows)) for name, rows in table.items()}
+    )
+
+
+#: The one table of every fixed layout: rows of (name, struct code, unit, description) per
+#: layout, in wire order (language-neutral data; the C header generator reads it through
+#: :data:`LAYOUTS`).
+LAYOUTS_PATH: Final = Path(__file__).with_name("layouts.json")
+#: Every fixed layout by name, in wire order of the document. START, STOP and START_MOTION
+#: have no payload; a SAMPLES payload is SAMPLES_HEAD followed by ``count`` SAMPLE_RECORDs;
+#: every frame ends with a u32 CRC-32.
+LAYOUTS: Final = _load_layouts()
+HEADER_LAYOUT: Final = LAYOUTS["HEADER"]
+SAMPLES_HEAD_LAYOUT: Final = LAYOUTS["SAMPLES_HEAD"]
+SAMPLE_RECORD_LAYOUT: Final = LAYOUTS["SAMPLE_RECORD"]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -587,26 +473,48 @@ def _expect_len(payload: memoryview, n: int, what: str) -> None:
         )
 
 
-def _pack(lay: Layout, msg: object) -> bytes:
-    """The payload of ``msg``: its attributes named like the fields of ``lay``, in order."""
-    return lay.struct.pack(*(getattr(msg, name) for name in lay.names))
-
-
-def _unpack(lay: Layout, payload: memoryview) -> dict[str, Any]:
-    """Field name -> value of an exactly ``lay.size``-byte payload (BAD_LENGTH otherwise)."""
-    _expect_len(payload, lay.size, lay.name)
-    return dict(zip(lay.names, lay.struct.unpack_from(payload, 0), strict=True))
-
-
 # ---------------------------------------------------------------------------------------------
 # Messages
 # ---------------------------------------------------------------------------------------------
 
+
+@dataclass(frozen=True, slots=True)
+class _FixedPayload:
+    """A message whose payload is one fixed layout, ``LAYOUT`` = ``LAYOUTS[TYPE.name]``: its
+    fields, in wire order, are the attributes of the same names (the generic packer and
+    unpacker of every such message). ``PAYLOAD_LEN`` is the layout's size, bytes."""
+
+    TYPE: ClassVar[MsgType]
+    LAYOUT: ClassVar[Layout]
+    PAYLOAD_LEN: ClassVar[int]
+
+    def __init_subclass__(cls) -> None:
+        if "TYPE" in cls.__dict__:
+            cls.LAYOUT = cls._layout()
+            cls.PAYLOAD_LEN = cls.LAYOUT.size
+
+    @classmethod
+    def _layout(cls) -> Layout:
+        return LAYOUTS[cls.TYPE.name]
+
+    def payload(self) -> bytes:
+        """The ``PAYLOAD_LEN``-byte payload: the fields of ``LAYOUT``, packed in wire order."""
+        return self.LAYOUT.struct.pack(*(getattr(self, name) for name in self.LAYOUT.names))
+
+    @classmethod
+    def from_payload(cls, payload: memoryview) -> Self:
+        """Parse and validate an exactly ``PAYLOAD_LEN``-byte payload (BAD_LENGTH otherwise)."""
+        lay = cls.LAYOUT
+        _expect_len(payload, lay.size, lay.name)
+        return cls(**dict(zip(lay.names, lay.struct.unpack_from(payload, 0), strict=True)))
+
+
+HELLO_LAYOUT: Final = LAYOUTS["HELLO"]
 FIRMWARE_ID_LEN: Final = HELLO_LAYOUT["firmware_id"].size  # 32
 
 
 @dataclass(frozen=True, slots=True)
-class Hello:
+class Hello(_FixedPayload):
     """DSP -> host, at boot and on request: who is talking and how fast it samples.
 
     ``protocol_version`` is the version the DSP speaks; ``firmware_id`` printable ASCII, at most
@@ -616,7 +524,6 @@ class Hello:
     """
 
     TYPE: ClassVar[MsgType] = MsgType.HELLO
-    PAYLOAD_LEN: ClassVar[int] = HELLO_LAYOUT.size
     protocol_version: int
     firmware_id: str
     capabilities: Capability
@@ -648,7 +555,7 @@ class Hello:
         )
 
     @classmethod
-    def from_payload(cls, payload: memoryview, *, header_version: int = PROTOCOL_VERSION) -> Hello:
+    def from_payload(cls, payload: memoryview, *, header_version: int = PROTOCOL_VERSION) -> Self:
         """Parse; a HELLO of another version may be longer (extra bytes are ignored)."""
         if header_version == PROTOCOL_VERSION:
             _expect_len(payload, HELLO_LAYOUT.size, "HELLO")
@@ -708,10 +615,10 @@ _CONFIGURE_POSITIVE: Final = (
 
 
 @dataclass(frozen=True, slots=True)
-class Configure:
+class Configure(_FixedPayload):
     """Host -> DSP: everything a run needs; accepted only in IDLE or TRIPPED. ACK/NACK.
 
-    Fields, units and offsets: :data:`CONFIGURE_LAYOUT`. Floats travel as float32 and are
+    Fields, units and offsets: ``LAYOUT`` (:data:`LAYOUTS`). Floats travel as float32 and are
     rounded to float32 on construction, so a message equals its decoded copy. Gains (all >= 0;
     unused ones are ignored by the DSP and should be 0): PI: ``kp`` V/m, ``ki`` V/(m s); PR:
     ``kp`` V/m, ``ki`` V/m (resonant); DAC: ``kp`` V/m, ``ki`` V/(m s) on the amplitude error,
@@ -726,7 +633,6 @@ class Configure:
     """
 
     TYPE: ClassVar[MsgType] = MsgType.CONFIGURE
-    PAYLOAD_LEN: ClassVar[int] = CONFIGURE_LAYOUT.size
     controller: ControllerCode
     frequency_hz: float
     amplitude_m: float = 0.0
@@ -747,7 +653,7 @@ class Configure:
     heater_ti_s: float = 120.0
 
     def __post_init__(self) -> None:
-        lay = CONFIGURE_LAYOUT
+        lay = self.LAYOUT
         _set(self, "controller", _enum_value(ControllerCode, lay, "controller", self.controller))
         _set(self, "flags", _flags(ConfigFlags, lay, "flags", self.flags, CONFIG_FLAGS_DEFINED))
         _uint(lay, "decimation", self.decimation, minimum=1)
@@ -785,32 +691,14 @@ class Configure:
         """True when the heater loop runs (flag ``HEATER``)."""
         return bool(self.flags & ConfigFlags.HEATER)
 
-    def payload(self) -> bytes:
-        """The 64-byte payload."""
-        return _pack(CONFIGURE_LAYOUT, self)
-
-    @classmethod
-    def from_payload(cls, payload: memoryview) -> Configure:
-        """Parse and validate a 64-byte payload."""
-        return cls(**_unpack(CONFIGURE_LAYOUT, payload))
-
 
 @dataclass(frozen=True, slots=True)
-class _EmptyCommand:
-    """A host -> DSP command without a payload."""
-
-    TYPE: ClassVar[MsgType]
-    PAYLOAD_LEN: ClassVar[int] = 0
-
-    def payload(self) -> bytes:
-        """Empty."""
-        return b""
+class _EmptyCommand(_FixedPayload):
+    """A host -> DSP command without a payload (a layout of no fields)."""
 
     @classmethod
-    def from_payload(cls, payload: memoryview) -> Self:
-        """Parse an empty payload."""
-        _expect_len(payload, 0, cls.TYPE.name)
-        return cls()
+    def _layout(cls) -> Layout:
+        return Layout(cls.TYPE.name, ())
 
 
 @dataclass(frozen=True, slots=True)
@@ -842,7 +730,7 @@ HEARTBEAT_FLAGS_DEFINED: Final = int(HeartbeatFlags.REQUEST_HELLO | HeartbeatFla
 
 
 @dataclass(frozen=True, slots=True)
-class Heartbeat:
+class Heartbeat(_FixedPayload):
     """Host -> DSP keep-alive (not acknowledged). ``flags`` may request a HELLO / STATUS.
 
     The DSP ramps the coil down on its own and trips HEARTBEAT_LOST when no valid host frame
@@ -850,23 +738,11 @@ class Heartbeat:
     """
 
     TYPE: ClassVar[MsgType] = MsgType.HEARTBEAT
-    PAYLOAD_LEN: ClassVar[int] = HEARTBEAT_LAYOUT.size
     flags: HeartbeatFlags = HeartbeatFlags.NONE
 
     def __post_init__(self) -> None:
-        flags = _flags(
-            HeartbeatFlags, HEARTBEAT_LAYOUT, "flags", self.flags, HEARTBEAT_FLAGS_DEFINED
-        )
+        flags = _flags(HeartbeatFlags, self.LAYOUT, "flags", self.flags, HEARTBEAT_FLAGS_DEFINED)
         _set(self, "flags", flags)
-
-    def payload(self) -> bytes:
-        """The 1-byte payload."""
-        return _pack(HEARTBEAT_LAYOUT, self)
-
-    @classmethod
-    def from_payload(cls, payload: memoryview) -> Heartbeat:
-        """Parse a 1-byte payload."""
-        return cls(**_unpack(HEARTBEAT_LAYOUT, payload))
 
 
 #: One SAMPLES record: 24 bytes, little-endian, packed (fields: :data:`SAMPLE_RECORD_LAYOUT`).
@@ -1028,7 +904,7 @@ _SLOW_READINGS: Final = (
 
 
 @dataclass(frozen=True, slots=True, eq=False)
-class Slow:
+class Slow(_FixedPayload):
     """DSP -> host at 10 Hz while a run streams: the bath and the air (readings, °C, %).
 
     ``sample_index`` is the control tick (since START, the clock of SAMPLES) at which the
@@ -1040,7 +916,6 @@ class Slow:
     """
 
     TYPE: ClassVar[MsgType] = MsgType.SLOW
-    PAYLOAD_LEN: ClassVar[int] = SLOW_LAYOUT.size
     sample_index: int
     fluid_temperature_c: float
     heater_duty: float
@@ -1049,7 +924,7 @@ class Slow:
     motion_start_index: int = MOTION_NOT_STARTED
 
     def __post_init__(self) -> None:
-        lay = SLOW_LAYOUT
+        lay = self.LAYOUT
         _uint(lay, "sample_index", self.sample_index)
         _uint(lay, "motion_start_index", self.motion_start_index)
         for name in _SLOW_READINGS:
@@ -1068,15 +943,6 @@ class Slow:
         """True once the coil has been driven in this run."""
         return self.motion_start_index != MOTION_NOT_STARTED
 
-    def payload(self) -> bytes:
-        """The 32-byte payload."""
-        return _pack(SLOW_LAYOUT, self)
-
-    @classmethod
-    def from_payload(cls, payload: memoryview) -> Slow:
-        """Parse and validate a 32-byte payload."""
-        return cls(**_unpack(SLOW_LAYOUT, payload))
-
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Slow):
             return NotImplemented
@@ -1087,7 +953,7 @@ class Slow:
 
 
 @dataclass(frozen=True, slots=True)
-class Centring:
+class Centring(_FixedPayload):
     """DSP -> host after START_MOTION of a run configured with ``ConfigFlags.CENTRE``: the
     centring move before the drive (section 8.5b), once as it starts (``result`` MOVING,
     ``drive_index`` :data:`MOTION_NOT_STARTED`) and once as it ends (CENTRED or TIMEOUT);
@@ -1100,7 +966,6 @@ class Centring:
     """
 
     TYPE: ClassVar[MsgType] = MsgType.CENTRING
-    PAYLOAD_LEN: ClassVar[int] = CENTRING_LAYOUT.size
     start_index: int
     drive_index: int
     start_offset_m: float
@@ -1110,7 +975,7 @@ class Centring:
     bursts: int = 0
 
     def __post_init__(self) -> None:
-        lay = CENTRING_LAYOUT
+        lay = self.LAYOUT
         _uint(lay, "start_index", self.start_index)
         _uint(lay, "drive_index", self.drive_index)
         if self.drive_index < self.start_index:
@@ -1139,15 +1004,6 @@ class Centring:
         """The ended move's length, s (0 while it moves)."""
         return (self.drive_index - self.start_index) / sample_rate_hz if self.ended else 0.0
 
-    def payload(self) -> bytes:
-        """The 30-byte payload."""
-        return _pack(CENTRING_LAYOUT, self)
-
-    @classmethod
-    def from_payload(cls, payload: memoryview) -> Centring:
-        """Parse and validate a 30-byte payload."""
-        return cls(**_unpack(CENTRING_LAYOUT, payload))
-
 
 #: STATUS flag bits defined in this version.
 STATUS_FLAGS_DEFINED: Final = int(
@@ -1156,7 +1012,7 @@ STATUS_FLAGS_DEFINED: Final = int(
 
 
 @dataclass(frozen=True, slots=True)
-class Status:
+class Status(_FixedPayload):
     """DSP -> host at 10 Hz, on every state/trip change and on request.
 
     ``state`` :class:`State`; ``flags`` :class:`StatusFlags`; ``trip_mask`` :class:`Trip`
@@ -1166,7 +1022,6 @@ class Status:
     """
 
     TYPE: ClassVar[MsgType] = MsgType.STATUS
-    PAYLOAD_LEN: ClassVar[int] = STATUS_LAYOUT.size
     state: State
     flags: StatusFlags = StatusFlags.NONE
     trip_mask: Trip = Trip.NONE
@@ -1175,7 +1030,7 @@ class Status:
     samples_dropped: int = 0
 
     def __post_init__(self) -> None:
-        lay = STATUS_LAYOUT
+        lay = self.LAYOUT
         _set(self, "state", _enum_value(State, lay, "state", self.state))
         _set(self, "flags", _flags(StatusFlags, lay, "flags", self.flags, STATUS_FLAGS_DEFINED))
         trips = _flags(Trip, lay, "trip_mask", self.trip_mask, TRIP_MASK_DEFINED)
@@ -1188,42 +1043,23 @@ class Status:
         for name in ("rx_errors", "samples_sent", "samples_dropped"):
             _uint(lay, name, getattr(self, name))
 
-    def payload(self) -> bytes:
-        """The 20-byte payload."""
-        return _pack(STATUS_LAYOUT, self)
-
-    @classmethod
-    def from_payload(cls, payload: memoryview) -> Status:
-        """Parse and validate a 20-byte payload."""
-        return cls(**_unpack(STATUS_LAYOUT, payload))
-
 
 @dataclass(frozen=True, slots=True)
-class Ack:
+class Ack(_FixedPayload):
     """DSP -> host: the command with header seq ``acked_seq`` and type ``acked_type`` was
     accepted (CONFIGURE, START, STOP)."""
 
     TYPE: ClassVar[MsgType] = MsgType.ACK
-    PAYLOAD_LEN: ClassVar[int] = ACK_LAYOUT.size
     acked_seq: int
     acked_type: int
 
     def __post_init__(self) -> None:
-        _uint(ACK_LAYOUT, "acked_seq", self.acked_seq)
-        _set(self, "acked_type", _uint(ACK_LAYOUT, "acked_type", self.acked_type))
-
-    def payload(self) -> bytes:
-        """The 5-byte payload."""
-        return _pack(ACK_LAYOUT, self)
-
-    @classmethod
-    def from_payload(cls, payload: memoryview) -> Ack:
-        """Parse a 5-byte payload."""
-        return cls(**_unpack(ACK_LAYOUT, payload))
+        _uint(self.LAYOUT, "acked_seq", self.acked_seq)
+        _set(self, "acked_type", _uint(self.LAYOUT, "acked_type", self.acked_type))
 
 
 @dataclass(frozen=True, slots=True)
-class Nack:
+class Nack(_FixedPayload):
     """DSP -> host: the command ``acked_seq``/``acked_type`` was rejected with ``error``.
 
     ``detail``: BAD_VALUE -> payload byte offset of the offending field; BAD_LENGTH -> the
@@ -1231,26 +1067,16 @@ class Nack:
     """
 
     TYPE: ClassVar[MsgType] = MsgType.NACK
-    PAYLOAD_LEN: ClassVar[int] = NACK_LAYOUT.size
     acked_seq: int
     acked_type: int
     error: ErrorCode
     detail: int = 0
 
     def __post_init__(self) -> None:
-        _uint(NACK_LAYOUT, "acked_seq", self.acked_seq)
-        _set(self, "acked_type", _uint(NACK_LAYOUT, "acked_type", self.acked_type))
-        _set(self, "error", _enum_value(ErrorCode, NACK_LAYOUT, "error", self.error))
-        _uint(NACK_LAYOUT, "detail", self.detail)
-
-    def payload(self) -> bytes:
-        """The 8-byte payload."""
-        return _pack(NACK_LAYOUT, self)
-
-    @classmethod
-    def from_payload(cls, payload: memoryview) -> Nack:
-        """Parse an 8-byte payload."""
-        return cls(**_unpack(NACK_LAYOUT, payload))
+        _uint(self.LAYOUT, "acked_seq", self.acked_seq)
+        _set(self, "acked_type", _uint(self.LAYOUT, "acked_type", self.acked_type))
+        _set(self, "error", _enum_value(ErrorCode, self.LAYOUT, "error", self.error))
+        _uint(self.LAYOUT, "detail", self.detail)
 
 
 Message: TypeAlias = (
