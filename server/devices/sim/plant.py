@@ -36,6 +36,8 @@ PP_INV_M = 14  # 1 / M, 1/kg
 PP_INV_L = 15  # 1 / L, 1/H
 PP_INV_VS = 16  # 1 / v_s, s/m
 PP_SIZE = 17
+#: The PlantParams attribute in each slot PP_R .. PP_SVS, in slot order.
+PP_PARAMS = "R L M Ks k C sigma0 sigma1 sigma2 Fc Fs vs sigma_vs".split()
 
 #: Beyond this |v| / v_s the Stribeck exponential is below 1e-15 of (Fs - Fc): skipped.
 STRIBECK_CUTOFF = 6.0
@@ -52,19 +54,7 @@ def plant_vector(params: PlantParams, split: LoadSplit | None = None) -> np.ndar
     """Flat parameter vector for the compiled plant."""
     split = split or LoadSplit()
     pp = np.zeros(PP_SIZE)
-    pp[PP_R] = params.R
-    pp[PP_L] = params.L
-    pp[PP_M] = params.M
-    pp[PP_KS] = params.Ks
-    pp[PP_K] = params.k
-    pp[PP_C] = params.C
-    pp[PP_S0] = params.sigma0
-    pp[PP_S1] = params.sigma1
-    pp[PP_S2] = params.sigma2
-    pp[PP_FC] = params.Fc
-    pp[PP_FS] = params.Fs
-    pp[PP_VS] = params.vs
-    pp[PP_SVS] = params.sigma_vs
+    pp[PP_R : PP_SVS + 1] = [getattr(params, name) for name in PP_PARAMS]
     pp[PP_SHARE] = split.contact_share(params)
     pp[PP_INV_M] = 1.0 / params.M
     pp[PP_INV_L] = 1.0 / params.L
