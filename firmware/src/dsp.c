@@ -34,55 +34,69 @@ static void push_reply(hfrr_dsp *d, uint32_t seq, uint32_t type, uint32_t error,
     d->reply_head = next;
 }
 
+_Static_assert(HFRR_STATUS_RING <= HFRR_SMALL_RING_MAX && HFRR_SLOW_RING <= HFRR_SMALL_RING_MAX &&
+                   HFRR_CENTRING_RING <= HFRR_SMALL_RING_MAX,
+               "a small ring is longer than HFRR_SMALL_RING_MAX");
+_Static_assert(HFRR_STATUS_LEN <= HFRR_SMALL_PAYLOAD_MAX &&
+                   HFRR_CENTRING_LEN <= HFRR_SMALL_PAYLOAD_MAX,
+               "a small payload is longer than HFRR_SMALL_PAYLOAD_MAX");
+
+static void small_ring_init(hfrr_small_ring *r, uint32_t type, uint32_t len, uint32_t capacity)
+{
+    r->type = type;
+    r->len = len;
+    r->capacity = capacity;
+}
+
+/* The slot of the next message of ring r (the oldest is dropped when the ring is full). */
+static hfrr_octet *small_ring_push(hfrr_small_ring *r)
+{
+    hfrr_octet *p = r->payload[r->head];
+    uint32_t next = (r->head + 1u) % r->capacity;
+    if (next == r->tail) r->tail = (r->tail + 1u) % r->capacity;
+    r->head = next;
+    return p;
+}
+
 static void push_status(hfrr_dsp *d)
 {
-    hfrr_status *s;
-    uint32_t next = (d->status_head + 1u) % HFRR_STATUS_RING;
-    if (next == d->status_tail) d->status_tail = (d->status_tail + 1u) % HFRR_STATUS_RING;
-    s = &d->statuses[d->status_head];
-    s->state = d->state;
-    s->flags = (d->configured ? HFRR_STATUS_FLAG_CONFIGURED : 0u) |
-               (d->driving ? HFRR_STATUS_FLAG_OUTPUT_ACTIVE : 0u) |
-               (d->heater.enabled ? HFRR_STATUS_FLAG_HEATER_ACTIVE : 0u);
-    s->trip_mask = d->trip_mask;
-    s->rx_errors = d->rx_errors;
-    s->samples_sent = d->samples_sent;
-    s->samples_dropped = d->samples_dropped;
-    d->status_head = next;
+    hfrr_octet *p = small_ring_push(&d->small[HFRR_RING_STATUS]);
+    hfrr_put_u8(p + HFRR_STATUS_STATE, d->state);
+    hfrr_put_u8(p + HFRR_STATUS_FLAGS, (d->configured ? HFRR_STATUS_FLAG_CONFIGURED : 0u) |
+                                           (d->driving ? HFRR_STATUS_FLAG_OUTPUT_ACTIVE : 0u) |
+                                           (d->heater.enabled ? HFRR_STATUS_FLAG_HEATER_ACTIVE : 0u));
+    hfrr_put_u16(p + HFRR_STATUS_TRIP_MASK, d->trip_mask);
+    hfrr_put_u32(p + HFRR_STATUS_RX_ERRORS, d->rx_errors);
+    hfrr_put_u64(p + HFRR_STATUS_SAMPLES_SENT, d->samples_sent);
+    hfrr_put_u32(p + HFRR_STATUS_SAMPLES_DROPPED, d->samples_dropped);
 }
 
 static void push_slow(hfrr_dsp *d, uint64_t k, hfrr_real fluid_c)
 {
-    hfrr_slow *s;
-    uint32_t next = (d->slow_head + 1u) % HFRR_SLOW_RING;
-    if (next == d->slow_tail) d->slow_tail = (d->slow_tail + 1u) % HFRR_SLOW_RING;
-    s = &d->slows[d->slow_head];
-    s->sample_index = k;
-    s->motion_start_index = d->motion_k;
-    s->fluid_c = (float)fluid_c;
-    s->duty = (float)d->heater.duty;
-    s->ambient_c = (float)d->last_ambient_c;
-    s->rh_pct = (float)d->last_rh_pct;
-    d->slow_head = next;
+    hfrr_octet *p = small_ring_push(&d->small[HFRR_RING_SLOW]);
+    hfrr_put_u64(p + HFRR_SLOW_SAMPLE_INDEX, k);
+    hfrr_put_u64(p + HFRR_SLOW_MOTION_START_INDEX, d->motion_k);
+    hfrr_put_f32(p + HFRR_SLOW_FLUID_TEMPERATURE_C, (float)fluid_c);
+    hfrr_put_f32(p + HFRR_SLOW_HEATER_DUTY, (float)d->heater.duty);
+    hfrr_put_f32(p + HFRR_SLOW_AMBIENT_TEMPERATURE_C, (float)d->last_ambient_c);
+    hfrr_put_f32(p + HFRR_SLOW_AMBIENT_RH_PCT, (float)d->last_rh_pct);
 }
 
 /* CENTRING (section 8.5b): the move started (drive index not yet known) or ended. */
 static void push_centring(hfrr_dsp *d, int ended)
 {
-    hfrr_centring_msg *m;
     const hfrr_centring *c = &d->cen;
-    uint32_t next = (d->centring_head + 1u) % HFRR_CENTRING_RING;
-    if (next == d->centring_tail) d->centring_tail = (d->centring_tail + 1u) % HFRR_CENTRING_RING;
-    m = &d->centrings[d->centring_head];
-    m->start_index = d->centre_k;
-    m->drive_index = ended ? d->centre_k + c->n : HFRR_MOTION_NOT_STARTED;
-    m->start_offset_m = (float)c->start_x;
-    m->offset_m = (float)c->last_x;
-    m->holding_v = (float)c->holding_v;
-    m->result = !ended ? HFRR_CENTRING_MOVING
-                       : (c->centred ? HFRR_CENTRING_CENTRED : HFRR_CENTRING_TIMEOUT);
-    m->bursts = c->bursts > 255u ? 255u : c->bursts;
-    d->centring_head = next;
+    hfrr_octet *p = small_ring_push(&d->small[HFRR_RING_CENTRING]);
+    hfrr_put_u64(p + HFRR_CENTRING_START_INDEX, d->centre_k);
+    hfrr_put_u64(p + HFRR_CENTRING_DRIVE_INDEX,
+                 ended ? d->centre_k + c->n : HFRR_MOTION_NOT_STARTED);
+    hfrr_put_f32(p + HFRR_CENTRING_START_OFFSET_M, (float)c->start_x);
+    hfrr_put_f32(p + HFRR_CENTRING_OFFSET_M, (float)c->last_x);
+    hfrr_put_f32(p + HFRR_CENTRING_HOLDING_V, (float)c->holding_v);
+    hfrr_put_u8(p + HFRR_CENTRING_RESULT,
+                !ended ? HFRR_CENTRING_MOVING
+                       : (c->centred ? HFRR_CENTRING_CENTRED : HFRR_CENTRING_TIMEOUT));
+    hfrr_put_u8(p + HFRR_CENTRING_BURSTS, c->bursts > 255u ? 255u : c->bursts);
     hal_event(d, HFRR_EV_CENTRING, ended ? 1u : 0u);
 }
 
@@ -232,12 +246,30 @@ static int coil_over(hfrr_dsp *d)
 
 static void start_drive(hfrr_dsp *d);
 
+/* Drive the coil with a control output clamped to the bus and record the tick; 0 when the
+ * output is not finite (INTERNAL trip: the tick is recorded at rest and its page published). */
+static int drive_output(hfrr_dsp *d, int32_t counts, hfrr_ctrl_out out)
+{
+    hfrr_real u;
+    d->last_u_cmd = out.u_cmd;
+    d->last_amp = out.amp_m;
+    u = out.u_cmd > d->vbus ? d->vbus : (out.u_cmd < -d->vbus ? -d->vbus : out.u_cmd);
+    if (!isfinite(u) || !isfinite(out.amp_m)) {
+        trip(d, HFRR_TRIP_INTERNAL, 0);
+        record(d, counts, HFRR_R(0.0), HFRR_R(0.0));
+        publish_page(d);
+        return 0;
+    }
+    hal_coil_write(u, d->vbus, 1);
+    d->last_u = u;
+    record(d, counts, u, out.amp_m);
+    return 1;
+}
+
 /* A tick of the centring move (section 8.5b) after the interlocks; returns 0 when the move
  * was not needed (the drive takes this tick). The move ends on a page of its own. */
 static int centring_tick(hfrr_dsp *d, int32_t counts, hfrr_real x)
 {
-    hfrr_ctrl_out out;
-    hfrr_real u;
     if (d->centring == 1) { /* the first tick after START_MOTION */
         d->centring = 2;
         if (!hfrr_centring_begin(&d->cen, &d->es, d->vbus, x)) {
@@ -247,19 +279,7 @@ static int centring_tick(hfrr_dsp *d, int32_t counts, hfrr_real x)
         }
         push_centring(d, 0);
     }
-    out = hfrr_centring_step(&d->cen, &d->es, x);
-    d->last_u_cmd = out.u_cmd;
-    d->last_amp = out.amp_m;
-    u = out.u_cmd > d->vbus ? d->vbus : (out.u_cmd < -d->vbus ? -d->vbus : out.u_cmd);
-    if (!isfinite(u) || !isfinite(out.amp_m)) {
-        trip(d, HFRR_TRIP_INTERNAL, 0);
-        record(d, counts, HFRR_R(0.0), HFRR_R(0.0));
-        publish_page(d);
-        return 1;
-    }
-    hal_coil_write(u, d->vbus, 1);
-    d->last_u = u;
-    record(d, counts, u, out.amp_m);
+    if (!drive_output(d, counts, hfrr_centring_step(&d->cen, &d->es, x))) return 1;
     if (coil_over(d)) trip(d, HFRR_TRIP_OVERVOLTAGE, 0);
     d->k++;
     if (d->driving && hfrr_centring_done(&d->cen)) {
@@ -273,7 +293,7 @@ static int centring_tick(hfrr_dsp *d, int32_t counts, hfrr_real x)
 void hfrr_dsp_tick(hfrr_dsp *d)
 {
     int32_t counts;
-    hfrr_real x, u;
+    hfrr_real x;
     hfrr_ctrl_out out;
     d->tick++;
     if (!d->driving) {
@@ -312,18 +332,7 @@ void hfrr_dsp_tick(hfrr_dsp *d)
         return;
     }
     out = hfrr_ctrl_sample(&d->cp, &d->cs, &d->es, d->k - d->motion_k, x, d->ramp_cap);
-    d->last_u_cmd = out.u_cmd;
-    d->last_amp = out.amp_m;
-    u = out.u_cmd > d->vbus ? d->vbus : (out.u_cmd < -d->vbus ? -d->vbus : out.u_cmd);
-    if (!isfinite(u) || !isfinite(out.amp_m)) {
-        trip(d, HFRR_TRIP_INTERNAL, 0);
-        record(d, counts, HFRR_R(0.0), HFRR_R(0.0));
-        publish_page(d);
-        return;
-    }
-    hal_coil_write(u, d->vbus, 1);
-    d->last_u = u;
-    record(d, counts, u, out.amp_m);
+    if (!drive_output(d, counts, out)) return;
     if (coil_over(d)) trip(d, HFRR_TRIP_OVERVOLTAGE, 0);
     else if (band_lost(d, out.amp_m)) trip(d, HFRR_TRIP_AMPLITUDE_BAND, 0);
     d->k++;
@@ -542,8 +551,8 @@ static void on_start(hfrr_dsp *d, uint32_t seq)
     d->heater.enabled = (d->cfg.flags & HFRR_CFG_HEATER) ? 1 : 0;
     hfrr_heater_reset(&d->heater);
     hfrr_temp_checks_reset(&d->tchk);
-    d->slow_head = d->slow_tail = 0u;
-    d->centring_head = d->centring_tail = 0u;
+    d->small[HFRR_RING_SLOW].head = d->small[HFRR_RING_SLOW].tail = 0u;
+    d->small[HFRR_RING_CENTRING].head = d->small[HFRR_RING_CENTRING].tail = 0u;
     d->centring = 0;
     d->band_since = 0u;
     d->coil_over_ticks = 0u;
@@ -761,42 +770,13 @@ static size_t build_payload(hfrr_dsp *d, uint32_t *type)
         *type = HFRR_MSG_HELLO;
         return HFRR_HELLO_LEN;
     }
-    if (d->centring_tail != d->centring_head) {
-        const hfrr_centring_msg *m = &d->centrings[d->centring_tail];
-        hfrr_put_u64(p + HFRR_CENTRING_START_INDEX, m->start_index);
-        hfrr_put_u64(p + HFRR_CENTRING_DRIVE_INDEX, m->drive_index);
-        hfrr_put_f32(p + HFRR_CENTRING_START_OFFSET_M, m->start_offset_m);
-        hfrr_put_f32(p + HFRR_CENTRING_OFFSET_M, m->offset_m);
-        hfrr_put_f32(p + HFRR_CENTRING_HOLDING_V, m->holding_v);
-        hfrr_put_u8(p + HFRR_CENTRING_RESULT, m->result);
-        hfrr_put_u8(p + HFRR_CENTRING_BURSTS, m->bursts);
-        d->centring_tail = (d->centring_tail + 1u) % HFRR_CENTRING_RING;
-        *type = HFRR_MSG_CENTRING;
-        return HFRR_CENTRING_LEN;
-    }
-    if (d->status_tail != d->status_head) {
-        const hfrr_status *s = &d->statuses[d->status_tail];
-        hfrr_put_u8(p + HFRR_STATUS_STATE, s->state);
-        hfrr_put_u8(p + HFRR_STATUS_FLAGS, s->flags);
-        hfrr_put_u16(p + HFRR_STATUS_TRIP_MASK, s->trip_mask);
-        hfrr_put_u32(p + HFRR_STATUS_RX_ERRORS, s->rx_errors);
-        hfrr_put_u64(p + HFRR_STATUS_SAMPLES_SENT, s->samples_sent);
-        hfrr_put_u32(p + HFRR_STATUS_SAMPLES_DROPPED, s->samples_dropped);
-        d->status_tail = (d->status_tail + 1u) % HFRR_STATUS_RING;
-        *type = HFRR_MSG_STATUS;
-        return HFRR_STATUS_LEN;
-    }
-    if (d->slow_tail != d->slow_head) {
-        const hfrr_slow *s = &d->slows[d->slow_tail];
-        hfrr_put_u64(p + HFRR_SLOW_SAMPLE_INDEX, s->sample_index);
-        hfrr_put_u64(p + HFRR_SLOW_MOTION_START_INDEX, s->motion_start_index);
-        hfrr_put_f32(p + HFRR_SLOW_FLUID_TEMPERATURE_C, s->fluid_c);
-        hfrr_put_f32(p + HFRR_SLOW_HEATER_DUTY, s->duty);
-        hfrr_put_f32(p + HFRR_SLOW_AMBIENT_TEMPERATURE_C, s->ambient_c);
-        hfrr_put_f32(p + HFRR_SLOW_AMBIENT_RH_PCT, s->rh_pct);
-        d->slow_tail = (d->slow_tail + 1u) % HFRR_SLOW_RING;
-        *type = HFRR_MSG_SLOW;
-        return HFRR_SLOW_LEN;
+    for (i = 0; i < HFRR_SMALL_RINGS; ++i) {
+        hfrr_small_ring *r = &d->small[i];
+        if (r->tail == r->head) continue;
+        for (n = 0; n < r->len; ++n) p[n] = r->payload[r->tail][n];
+        r->tail = (r->tail + 1u) % r->capacity;
+        *type = r->type;
+        return r->len;
     }
     if (d->page_tail != d->page_head) {
         const hfrr_page *pg = &d->pages[d->page_tail];
@@ -872,6 +852,11 @@ void hfrr_dsp_init(hfrr_dsp *d, const hfrr_dsp_options *opt)
     if (opt) d->opt = *opt;
     if (!d->opt.firmware_id) d->opt.firmware_id = DEFAULT_FIRMWARE_ID;
     hfrr_crc32_init();
+    small_ring_init(&d->small[HFRR_RING_CENTRING], HFRR_MSG_CENTRING, HFRR_CENTRING_LEN,
+                    HFRR_CENTRING_RING);
+    small_ring_init(&d->small[HFRR_RING_STATUS], HFRR_MSG_STATUS, HFRR_STATUS_LEN,
+                    HFRR_STATUS_RING);
+    small_ring_init(&d->small[HFRR_RING_SLOW], HFRR_MSG_SLOW, HFRR_SLOW_LEN, HFRR_SLOW_RING);
     d->state = HFRR_STATE_IDLE;
     d->vbus = HFRR_R(HFRR_BUS_VOLTAGE_V);
     d->ramp_cap = HFRR_R(1.0);

@@ -44,21 +44,18 @@ typedef struct {
     uint32_t acked_seq, acked_type, error, detail; /* error 0 = ACK */
 } hfrr_reply;
 
+/* A ring of encoded payloads of one small message type (STATUS, SLOW, CENTRING): a push
+ * overwrites the oldest when the ring is full; the background sends from tail. */
+#define HFRR_SMALL_RING_MAX 8u
+#define HFRR_SMALL_PAYLOAD_MAX HFRR_SLOW_LEN /* the longest of the three: 32 octets */
 typedef struct {
-    uint32_t state, flags, trip_mask, rx_errors, samples_dropped;
-    uint64_t samples_sent;
-} hfrr_status;
+    uint32_t type, len, capacity; /* message type, payload octets, slots used (<= MAX) */
+    uint32_t head, tail;
+    hfrr_octet payload[HFRR_SMALL_RING_MAX][HFRR_SMALL_PAYLOAD_MAX];
+} hfrr_small_ring;
 
-typedef struct {
-    uint64_t sample_index, motion_start_index;
-    float fluid_c, duty, ambient_c, rh_pct;
-} hfrr_slow;
-
-typedef struct {
-    uint64_t start_index, drive_index;
-    float start_offset_m, offset_m, holding_v;
-    uint32_t result, bursts;
-} hfrr_centring_msg;
+/* The small rings in the order they are sent. */
+enum { HFRR_RING_CENTRING, HFRR_RING_STATUS, HFRR_RING_SLOW, HFRR_SMALL_RINGS };
 
 typedef struct {
     uint64_t first_sample_index;
@@ -130,12 +127,7 @@ typedef struct hfrr_dsp {
     /* outgoing small frames (written under hal_critical) */
     hfrr_reply replies[HFRR_REPLY_RING];
     uint32_t reply_head, reply_tail;
-    hfrr_status statuses[HFRR_STATUS_RING];
-    uint32_t status_head, status_tail;
-    hfrr_slow slows[HFRR_SLOW_RING];
-    uint32_t slow_head, slow_tail;
-    hfrr_centring_msg centrings[HFRR_CENTRING_RING];
-    uint32_t centring_head, centring_tail;
+    hfrr_small_ring small[HFRR_SMALL_RINGS];
     uint32_t hello_pending;
     uint32_t last_status_tick;
     uint32_t seq;
