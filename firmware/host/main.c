@@ -79,30 +79,6 @@ static void send_to_dsp(uint32_t type, uint32_t seq, const hfrr_octet *payload, 
     hfrr_dsp_receive(&g_dsp, wire, len);
 }
 
-static int read_all(int fd, void *buf, size_t n)
-{
-    unsigned char *p = buf;
-    while (n) {
-        ssize_t r = read(fd, p, n);
-        if (r <= 0) return -1;
-        p += r;
-        n -= (size_t)r;
-    }
-    return 0;
-}
-
-static int write_all(int fd, const void *buf, size_t n)
-{
-    const unsigned char *p = buf;
-    while (n) {
-        ssize_t w = write(fd, p, n);
-        if (w <= 0) return -1;
-        p += w;
-        n -= (size_t)w;
-    }
-    return 0;
-}
-
 /* Configure and start from a CONFIGURE payload; returns 0 if the DSP is running. */
 static int configure_and_start(const hfrr_octet *cfg)
 {
@@ -118,7 +94,7 @@ static int run_trace(void)
     hfrr_octet cfg[HFRR_CONFIGURE_LEN];
     uint32_t n, j;
     size_t i;
-    if (read_all(0, head, sizeof head)) return 2;
+    if (fread(head, sizeof head, 1, stdin) != 1) return 2;
     for (i = 0; i < HFRR_CONFIGURE_LEN; ++i) cfg[i] = head[i];
     n = hfrr_get_u32((hfrr_octet *)head + HFRR_CONFIGURE_LEN);
     g_host.trace = 1;
@@ -130,13 +106,13 @@ static int run_trace(void)
     for (j = 0; j < n; ++j) {
         unsigned char c4[4];
         double out[2];
-        if (read_all(0, c4, 4)) return 2;
+        if (fread(c4, 4, 1, stdin) != 1) return 2;
         g_host.trace_count = (int32_t)hfrr_get_u32((hfrr_octet *)c4);
         hfrr_dsp_tick(&g_dsp);
         out[0] = (double)g_dsp.last_u_cmd;
         out[1] = (double)g_dsp.last_amp;
         if (!g_dsp.driving) out[0] = out[1] = NAN;
-        if (write_all(1, out, sizeof out)) return 2;
+        if (fwrite(out, sizeof out, 1, stdout) != 1) return 2;
     }
     return 0;
 }
@@ -147,7 +123,7 @@ static int run_heater_trace(void)
     hfrr_heater h;
     uint32_t n, j;
     double v[3];
-    if (read_all(0, head, sizeof head)) return 2;
+    if (fread(head, sizeof head, 1, stdin) != 1) return 2;
     memcpy(v, head, sizeof v);
     h.setpoint_c = (hfrr_real)v[0];
     h.kp_per_k = (hfrr_real)v[1];
@@ -158,9 +134,9 @@ static int run_heater_trace(void)
     n = hfrr_get_u32((hfrr_octet *)head + 28);
     for (j = 0; j < n; ++j) {
         double r, duty;
-        if (read_all(0, &r, sizeof r)) return 2;
+        if (fread(&r, sizeof r, 1, stdin) != 1) return 2;
         duty = (double)hfrr_heater_update(&h, HFRR_R(1.0) / HFRR_R(HFRR_SLOW_RATE_HZ), (hfrr_real)r);
-        if (write_all(1, &duty, sizeof duty)) return 2;
+        if (fwrite(&duty, sizeof duty, 1, stdout) != 1) return 2;
     }
     return 0;
 }
