@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import re
 import struct
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -125,10 +126,14 @@ messages: st.SearchStrategy[p.Message] = st.one_of(
     ),
 )
 
+#: DAC at 50 Hz / 100 um with the paper's gains (also the document's CONFIGURE vector).
+DAC_CONFIGURE = p.Configure(
+    p.ControllerCode.DAC, 50.0, 100e-6, kp=5e4, ki=5e6, kpb=5e4, kib=5e6, ramp_s=0.5
+)
 # One hand-written example per message type.
 EXAMPLES: list[p.Message] = [
     p.Hello(2, "hfrr-dsp 2.0.0", p.Capability.DAC | p.Capability.PI | p.Capability.HEATER, 10_000),
-    p.Configure(p.ControllerCode.DAC, 50.0, 100e-6, kp=5e4, ki=5e6, kpb=5e4, kib=5e6, ramp_s=0.5),
+    DAC_CONFIGURE,
     p.Configure(p.ControllerCode.OPEN_LOOP, 30.0, voltage_amplitude_v=10.0, decimation=25),
     p.Configure(
         p.ControllerCode.DAC,
@@ -461,7 +466,7 @@ def _hello_payload(
     return struct.pack("<B32sII", version, fid, 0, rate)
 
 
-_CFG = EXAMPLES[1].payload()
+_CFG = DAC_CONFIGURE.payload()
 
 
 @pytest.mark.parametrize(
@@ -827,23 +832,10 @@ DOC_VECTORS: list[tuple[p.Message, int]] = [
     (p.Heartbeat(p.HeartbeatFlags.REQUEST_STATUS), 2),
     (p.Ack(1, p.MsgType.START), 1),
     (
-        p.Configure(
-            p.ControllerCode.DAC,
-            50.0,
-            100e-6,
-            kp=5e4,
-            ki=5e6,
-            kpb=5e4,
-            kib=5e6,
-            ramp_s=0.5,
-            travel_limit_m=1e-3,
-            voltage_limit_v=42.0,
-            heartbeat_timeout_ms=500,
+        replace(
+            DAC_CONFIGURE,
             flags=p.ConfigFlags.ANTIWINDUP | p.ConfigFlags.HEATER,
             heater_setpoint_c=60.0,
-            temperature_limit_c=80.0,
-            heater_kp_per_k=0.1,
-            heater_ti_s=120.0,
         ),
         0,
     ),
@@ -938,7 +930,7 @@ def test_messages_are_sized_by_their_layout(layout: p.Layout, size: int) -> None
 )
 def test_fixed_messages_take_the_layout_of_their_type(cls: type) -> None:
     assert cls.LAYOUT is p.LAYOUTS[cls.TYPE.name]
-    assert cls.PAYLOAD_LEN == cls.LAYOUT.size
+    assert cls.LAYOUT.size == cls.PAYLOAD_LEN
 
 
 def test_field_at_names_every_byte_of_configure() -> None:

@@ -17,7 +17,7 @@ from numba import njit
 
 from server.params import LoadSplit, PlantParams, RigParams
 
-# Plant parameter vector.
+# Plant parameter vector: slots PP_R .. PP_SVS hold the PlantParams fields in their order.
 PP_R = 0
 PP_L = 1
 PP_M = 2
@@ -36,8 +36,6 @@ PP_INV_M = 14  # 1 / M, 1/kg
 PP_INV_L = 15  # 1 / L, 1/H
 PP_INV_VS = 16  # 1 / v_s, s/m
 PP_SIZE = 17
-#: The PlantParams attribute in each slot PP_R .. PP_SVS, in slot order.
-PP_PARAMS = "R L M Ks k C sigma0 sigma1 sigma2 Fc Fs vs sigma_vs".split()
 
 #: Beyond this |v| / v_s the Stribeck exponential is below 1e-15 of (Fs - Fc): skipped.
 STRIBECK_CUTOFF = 6.0
@@ -54,7 +52,7 @@ def plant_vector(params: PlantParams, split: LoadSplit | None = None) -> np.ndar
     """Flat parameter vector for the compiled plant."""
     split = split or LoadSplit()
     pp = np.zeros(PP_SIZE)
-    pp[PP_R : PP_SVS + 1] = [getattr(params, name) for name in PP_PARAMS]
+    pp[PP_R:PP_SHARE] = [getattr(params, name) for name in PlantParams.model_fields]
     pp[PP_SHARE] = split.contact_share(params)
     pp[PP_INV_M] = 1.0 / params.M
     pp[PP_INV_L] = 1.0 / params.L
