@@ -23,28 +23,9 @@ import time
 from dataclasses import replace
 
 from server.controllers.gains import ControllerKind, validate_gains
+from server.devices.dsp import protocol as P
 from server.devices.dsp.blocks import PageStream, StreamLimits, trip_reason
 from server.devices.dsp.link import DspLink, LinkDown, LinkSettings, log
-from server.devices.dsp.protocol import (
-    CONTROLLER_CODES,
-    Capability,
-    Centring,
-    ConfigFlags,
-    Configure,
-    Heartbeat,
-    HeartbeatFlags,
-    Hello,
-    ProtocolError,
-    Samples,
-    Slow,
-    Start,
-    StartMotion,
-    State,
-    Status,
-    StatusFlags,
-    Stop,
-    controller_capability,
-)
 from server.devices.rig import DriveConfig, RigError, RigHealth, RigInfo, SampleBlock
 from server.devices.sim.thermal import HARD_LIMIT_C, HeaterLoop
 
@@ -58,7 +39,7 @@ def build_configure(
     heartbeat_timeout_ms: int = 500,
     decimation: int = 1,
     temperature_limit_c: float = HARD_LIMIT_C,
-) -> Configure:
+) -> P.Configure:
     """The CONFIGURE message for ``config``: gains completed with their defaults, SI units;
     ``config.fluid_temperature_c`` (°C, None = heater off) is the heater setpoint, with the
     hard over-temperature limit ``temperature_limit_c`` (°C) and the heater loop's gains.
@@ -67,7 +48,7 @@ def build_configure(
     range, open loop without a voltage, a field outside the table of section 8.2).
     """
     kind = ControllerKind(config.controller)
-    code = CONTROLLER_CODES.get(kind)
+    code = P.CONTROLLER_CODES.get(kind)
     if code is None:
         raise RigError(f"controller {kind.value!r} cannot run on the DSP")
     if kind is ControllerKind.OPEN_LOOP and config.voltage_amplitude_v is None:
@@ -78,14 +59,14 @@ def build_configure(
         ).model_dump()
     except ValueError as exc:
         raise RigError(f"gains refused: {exc}") from exc
-    flags = ConfigFlags.ANTIWINDUP
+    flags = P.ConfigFlags.ANTIWINDUP
     if config.window == "hamming":
-        flags |= ConfigFlags.HAMMING_WINDOW
+        flags |= P.ConfigFlags.HAMMING_WINDOW
     setpoint = config.fluid_temperature_c
     if setpoint is not None:
-        flags |= ConfigFlags.HEATER
+        flags |= P.ConfigFlags.HEATER
     try:
-        return Configure(
+        return P.Configure(
             controller=code,
             frequency_hz=config.frequency_hz,
             amplitude_m=config.amplitude_m,
@@ -105,7 +86,7 @@ def build_configure(
             heater_kp_per_k=_HEATER_DEFAULTS.kp_per_k,
             heater_ti_s=_HEATER_DEFAULTS.ti_s,
         )
-    except ProtocolError as exc:
+    except P.ProtocolError as exc:
         raise RigError(f"configuration refused by the host: {exc}") from exc
 
 
@@ -143,7 +124,7 @@ class SerialDspRig(DspLink):
         self.decimation = decimation
         self.limits = limits or StreamLimits()
         self._stream = PageStream(self.limits)
-        self._config: Configure | None = None
+        self._config: P.Configure | None = None
         self._start_requested = False
         self._streaming = False
         self._driving = False
@@ -189,19 +170,19 @@ class SerialDspRig(DspLink):
                 raise RigError("rig is driving; stop it first")
             hello = self._hello
             status = self._status
-        if hello is not None and not hello.capabilities & controller_capability(msg.controller):
+        if hello is not None and not hello.capabilities & P.controller_capability(msg.controller):
             kind = ControllerKind(config.controller)
             raise RigError(f"DSP firmware {hello.firmware_id!r} has no {kind.value} controller")
-        if hello is not None and msg.heater_on and not hello.capabilities & Capability.HEATER:
+        if hello is not None and msg.heater_on and not hello.capabilities & P.Capability.HEATER:
             raise RigError(
                 f"DSP firmware {hello.firmware_id!r} has no bath heater; "
                 f"fluid_temperature_c={config.fluid_temperature_c} cannot be held"
             )
-        if hello is not None and hello.capabilities & Capability.CENTRING:
-            msg = replace(msg, flags=msg.flags | ConfigFlags.CENTRE)  # centre before drive
-        if status is not None and status.state in (State.TRIPPED, State.STOPPING):
+        if hello is not None and hello.capabilities & P.Capability.CENTRING:
+            msg = replace(msg, flags=msg.flags | P.ConfigFlags.CENTRE)  # centre before drive
+        if status is not None and status.state in (P.State.TRIPPED, P.State.STOPPING):
             log.info("clearing the DSP's latched state %s before CONFIGURE", status.state.name)
-            self._command(Stop(), on_ack=self._stop_acked)
+            self._command(P.Stop(), on_ack=self._stop_acked)
         self._command(msg)
         with self._lock:
             self._config = msg
@@ -217,7 +198,7 @@ class SerialDspRig(DspLink):
                 raise RigError("already started")
             self._start_requested = True
         try:
-            self._command(Start(), on_ack=self._begin_streaming, resolve=self._resolve_start)
+            self._command(P.Start(), on_ack=self._begin_streaming, resolve=self._resolve_start)
         except BaseException:
             with self._lock:
                 self._start_requested = False
@@ -233,7 +214,7 @@ class SerialDspRig(DspLink):
             self._require_link()
             if not self._streaming:
                 raise RigError("not started")
-        self._command(StartMotion(), on_ack=self._motion_acked)
+        self._command(P.StartMotion(), on_ack=self._motion_acked)
 
     def stop(self) -> None:
         """Send STOP and wait for its ACK; never raises, safe in every state.
@@ -251,7 +232,7 @@ class SerialDspRig(DspLink):
                 self._end_streaming()
                 return
         try:
-            self._command(Stop(), on_ack=self._stop_acked)
+            self._command(P.Stop(), on_ack=self._stop_acked)
         except RigError as exc:
             with self._lock:
                 self._end_streaming()
@@ -298,7 +279,7 @@ class SerialDspRig(DspLink):
             counters["dsp_trip_mask"] = int(st.trip_mask) if st is not None else 0
             driving = self._driving or now < self._driving_unknown_until
             if st is not None and now - self._status_at < 0.5 and self._status_at > self._stop_at:
-                driving = driving or bool(st.flags & StatusFlags.OUTPUT_ACTIVE)
+                driving = driving or bool(st.flags & P.StatusFlags.OUTPUT_ACTIVE)
             return RigHealth(
                 connected=connected,
                 driving=driving,
@@ -324,7 +305,7 @@ class SerialDspRig(DspLink):
             raise RigError("not connected")
         return self._info(hello)
 
-    def _info(self, hello: Hello) -> RigInfo:
+    def _info(self, hello: P.Hello) -> RigInfo:
         return RigInfo(
             kind="serial-dsp",
             rig_id=self.rig_id,
@@ -332,8 +313,8 @@ class SerialDspRig(DspLink):
             firmware=hello.firmware_id,
             controllers=[
                 kind.value
-                for kind, code in CONTROLLER_CODES.items()
-                if hello.capabilities & controller_capability(code)
+                for kind, code in P.CONTROLLER_CODES.items()
+                if hello.capabilities & P.controller_capability(code)
             ],
         )
 
@@ -377,7 +358,7 @@ class SerialDspRig(DspLink):
     def _resolve_start(self) -> bool:
         """(no lock) Ask for a STATUS: True if the DSP is running this START (ACK lost)."""
         try:
-            self._send(Heartbeat(HeartbeatFlags.REQUEST_STATUS))
+            self._send(P.Heartbeat(P.HeartbeatFlags.REQUEST_STATUS))
         except LinkDown:
             return False
         with self._lock:
@@ -388,7 +369,7 @@ class SerialDspRig(DspLink):
     def _run_active_locked(self) -> bool:
         return self._start_requested or self._streaming
 
-    def _on_samples_locked(self, msg: Samples, now: float) -> None:
+    def _on_samples_locked(self, msg: P.Samples, now: float) -> None:
         if not self._streaming:
             return  # a page of a run that has ended (or not begun): not ours
         self._run_live = True
@@ -397,23 +378,23 @@ class SerialDspRig(DspLink):
         if self._stream.trip is not None:
             self._cond.notify_all()
 
-    def _on_slow_locked(self, msg: Slow, now: float) -> None:
+    def _on_slow_locked(self, msg: P.Slow, now: float) -> None:
         if self._streaming:
             self._stream.add_slow(msg)
 
-    def _on_centring_locked(self, msg: Centring) -> None:
+    def _on_centring_locked(self, msg: P.Centring) -> None:
         if self._streaming:
             self._stream.add_centring(msg)
             self._cond.notify_all()
 
-    def _on_run_status_locked(self, msg: Status, now: float) -> None:
+    def _on_run_status_locked(self, msg: P.Status, now: float) -> None:
         if self._streaming:
             self._c["dsp_samples_dropped"] = msg.samples_dropped
-        if msg.state == State.RUNNING and self._start_requested and not self._streaming:
+        if msg.state == P.State.RUNNING and self._start_requested and not self._streaming:
             self._begin_streaming()  # the START's ACK was lost; the DSP runs it
-        if msg.state == State.RUNNING:
+        if msg.state == P.State.RUNNING:
             self._run_live = True
-        if msg.state == State.TRIPPED and self._streaming and self._run_live:
+        if msg.state == P.State.TRIPPED and self._streaming and self._run_live:
             # STATUS overtakes the last page (section 10.2), so no position is quoted here
             self._set_trip(trip_reason(msg.trip_mask), {"dsp_trip_mask": float(int(msg.trip_mask))})
             self._driving = False
