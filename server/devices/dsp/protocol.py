@@ -277,7 +277,15 @@ class Trip(IntFlag):
     TEMPERATURE_SENSOR = 0x0080  # reading outside -20..200 degC (open/short) or frozen 10 s
 
 
-TRIP_MASK_DEFINED: Final = 0x00FF
+def defined_bits(flag: type[IntFlag]) -> int:
+    """Every bit a flag type defines (its other bits are reserved and must be 0)."""
+    bits = 0
+    for member in flag:
+        bits |= int(member)
+    return bits
+
+
+TRIP_MASK_DEFINED: Final = defined_bits(Trip)  # 0x00FF
 
 
 class Capability(IntFlag):
@@ -487,6 +495,9 @@ class _FixedPayload:
     TYPE: ClassVar[MsgType]
     LAYOUT: ClassVar[Layout]
     PAYLOAD_LEN: ClassVar[int]
+    #: Fields holding a wire code: an enum (the value must be a member) or a flag type (no
+    #: reserved bit may be set); :meth:`_check_codes` converts them.
+    CODES: ClassVar[dict[str, type[IntEnum] | type[IntFlag]]] = {}
 
     def __init_subclass__(cls) -> None:
         if "TYPE" in cls.__dict__:
@@ -496,6 +507,15 @@ class _FixedPayload:
     @classmethod
     def _layout(cls) -> Layout:
         return LAYOUTS[cls.TYPE.name]
+
+    def _check_codes(self) -> None:
+        """Each field of ``CODES`` as its enum / flag type, or BAD_VALUE at its offset."""
+        for name, kind in self.CODES.items():
+            value = getattr(self, name)
+            if issubclass(kind, IntFlag):
+                _set(self, name, _flags(kind, self.LAYOUT, name, value, defined_bits(kind)))
+            else:
+                _set(self, name, _enum_value(kind, self.LAYOUT, name, value))
 
     def payload(self) -> bytes:
         """The ``PAYLOAD_LEN``-byte payload: the fields of ``LAYOUT``, packed in wire order."""
@@ -600,10 +620,6 @@ def check_hello(msg: Hello, *, require: Capability = Capability.NONE) -> None:
         )
 
 
-#: CONFIGURE flag bits defined in this version.
-CONFIG_FLAGS_DEFINED: Final = int(
-    ConfigFlags.ANTIWINDUP | ConfigFlags.HAMMING_WINDOW | ConfigFlags.HEATER | ConfigFlags.CENTRE
-)
 #: CONFIGURE float fields that must be > 0; every other float field must be >= 0.
 _CONFIGURE_POSITIVE: Final = (
     "frequency_hz",
@@ -633,6 +649,10 @@ class Configure(_FixedPayload):
     """
 
     TYPE: ClassVar[MsgType] = MsgType.CONFIGURE
+    CODES: ClassVar[dict[str, type[IntEnum] | type[IntFlag]]] = {
+        "controller": ControllerCode,
+        "flags": ConfigFlags,
+    }
     controller: ControllerCode
     frequency_hz: float
     amplitude_m: float = 0.0
@@ -654,8 +674,7 @@ class Configure(_FixedPayload):
 
     def __post_init__(self) -> None:
         lay = self.LAYOUT
-        _set(self, "controller", _enum_value(ControllerCode, lay, "controller", self.controller))
-        _set(self, "flags", _flags(ConfigFlags, lay, "flags", self.flags, CONFIG_FLAGS_DEFINED))
+        self._check_codes()
         _uint(lay, "decimation", self.decimation, minimum=1)
         _uint(lay, "heartbeat_timeout_ms", self.heartbeat_timeout_ms, minimum=1)
         for f in lay.fields:
@@ -725,10 +744,6 @@ class Stop(_EmptyCommand):
     TYPE: ClassVar[MsgType] = MsgType.STOP
 
 
-#: HEARTBEAT flag bits defined in this version.
-HEARTBEAT_FLAGS_DEFINED: Final = int(HeartbeatFlags.REQUEST_HELLO | HeartbeatFlags.REQUEST_STATUS)
-
-
 @dataclass(frozen=True, slots=True)
 class Heartbeat(_FixedPayload):
     """Host -> DSP keep-alive (not acknowledged). ``flags`` may request a HELLO / STATUS.
@@ -738,11 +753,11 @@ class Heartbeat(_FixedPayload):
     """
 
     TYPE: ClassVar[MsgType] = MsgType.HEARTBEAT
+    CODES: ClassVar[dict[str, type[IntEnum] | type[IntFlag]]] = {"flags": HeartbeatFlags}
     flags: HeartbeatFlags = HeartbeatFlags.NONE
 
     def __post_init__(self) -> None:
-        flags = _flags(HeartbeatFlags, self.LAYOUT, "flags", self.flags, HEARTBEAT_FLAGS_DEFINED)
-        _set(self, "flags", flags)
+        self._check_codes()
 
 
 #: One SAMPLES record: 24 bytes, little-endian, packed (fields: :data:`SAMPLE_RECORD_LAYOUT`).
@@ -966,6 +981,7 @@ class Centring(_FixedPayload):
     """
 
     TYPE: ClassVar[MsgType] = MsgType.CENTRING
+    CODES: ClassVar[dict[str, type[IntEnum] | type[IntFlag]]] = {"result": CentringResult}
     start_index: int
     drive_index: int
     start_offset_m: float
@@ -982,12 +998,11 @@ class Centring(_FixedPayload):
             raise _bad_value(lay.offset("drive_index"), "drive_index before start_index")
         for name in ("start_offset_m", "offset_m", "holding_v"):
             _set(self, name, _f32(lay, name, getattr(self, name)))
-        result = _enum_value(CentringResult, lay, "result", self.result)
-        if (result == CentringResult.MOVING) != (self.drive_index == MOTION_NOT_STARTED):
+        self._check_codes()
+        if (self.result == CentringResult.MOVING) != (self.drive_index == MOTION_NOT_STARTED):
             raise _bad_value(
-                lay.offset("result"), f"{result!r} with drive_index {self.drive_index}"
+                lay.offset("result"), f"{self.result!r} with drive_index {self.drive_index}"
             )
-        _set(self, "result", result)
         _uint(lay, "bursts", self.bursts)
 
     @property
@@ -1005,12 +1020,6 @@ class Centring(_FixedPayload):
         return (self.drive_index - self.start_index) / sample_rate_hz if self.ended else 0.0
 
 
-#: STATUS flag bits defined in this version.
-STATUS_FLAGS_DEFINED: Final = int(
-    StatusFlags.CONFIGURED | StatusFlags.OUTPUT_ACTIVE | StatusFlags.HEATER_ACTIVE
-)
-
-
 @dataclass(frozen=True, slots=True)
 class Status(_FixedPayload):
     """DSP -> host at 10 Hz, on every state/trip change and on request.
@@ -1022,6 +1031,11 @@ class Status(_FixedPayload):
     """
 
     TYPE: ClassVar[MsgType] = MsgType.STATUS
+    CODES: ClassVar[dict[str, type[IntEnum] | type[IntFlag]]] = {
+        "state": State,
+        "flags": StatusFlags,
+        "trip_mask": Trip,
+    }
     state: State
     flags: StatusFlags = StatusFlags.NONE
     trip_mask: Trip = Trip.NONE
@@ -1031,15 +1045,12 @@ class Status(_FixedPayload):
 
     def __post_init__(self) -> None:
         lay = self.LAYOUT
-        _set(self, "state", _enum_value(State, lay, "state", self.state))
-        _set(self, "flags", _flags(StatusFlags, lay, "flags", self.flags, STATUS_FLAGS_DEFINED))
-        trips = _flags(Trip, lay, "trip_mask", self.trip_mask, TRIP_MASK_DEFINED)
-        if (self.state == State.TRIPPED) != bool(trips):
+        self._check_codes()
+        if (self.state == State.TRIPPED) != bool(self.trip_mask):
             raise _bad_value(
                 lay.offset("trip_mask"),
-                f"trip_mask=0x{int(trips):x} inconsistent with {self.state!r}",
+                f"trip_mask=0x{int(self.trip_mask):x} inconsistent with {self.state!r}",
             )
-        _set(self, "trip_mask", trips)
         for name in ("rx_errors", "samples_sent", "samples_dropped"):
             _uint(lay, name, getattr(self, name))
 
@@ -1067,6 +1078,7 @@ class Nack(_FixedPayload):
     """
 
     TYPE: ClassVar[MsgType] = MsgType.NACK
+    CODES: ClassVar[dict[str, type[IntEnum] | type[IntFlag]]] = {"error": ErrorCode}
     acked_seq: int
     acked_type: int
     error: ErrorCode
@@ -1075,7 +1087,7 @@ class Nack(_FixedPayload):
     def __post_init__(self) -> None:
         _uint(self.LAYOUT, "acked_seq", self.acked_seq)
         _set(self, "acked_type", _uint(self.LAYOUT, "acked_type", self.acked_type))
-        _set(self, "error", _enum_value(ErrorCode, self.LAYOUT, "error", self.error))
+        self._check_codes()
         _uint(self.LAYOUT, "detail", self.detail)
 
 
