@@ -61,10 +61,11 @@ static hfrr_octet *small_ring_push(hfrr_small_ring *r)
 static void push_status(hfrr_dsp *d)
 {
     hfrr_octet *p = small_ring_push(&d->small[HFRR_RING_STATUS]);
+    uint32_t flags = (d->configured ? HFRR_STATUS_FLAG_CONFIGURED : 0u) |
+                     (d->driving ? HFRR_STATUS_FLAG_OUTPUT_ACTIVE : 0u) |
+                     (d->heater.enabled ? HFRR_STATUS_FLAG_HEATER_ACTIVE : 0u);
     hfrr_put_u8(p + HFRR_STATUS_STATE, d->state);
-    hfrr_put_u8(p + HFRR_STATUS_FLAGS, (d->configured ? HFRR_STATUS_FLAG_CONFIGURED : 0u) |
-                                           (d->driving ? HFRR_STATUS_FLAG_OUTPUT_ACTIVE : 0u) |
-                                           (d->heater.enabled ? HFRR_STATUS_FLAG_HEATER_ACTIVE : 0u));
+    hfrr_put_u8(p + HFRR_STATUS_FLAGS, flags);
     hfrr_put_u16(p + HFRR_STATUS_TRIP_MASK, d->trip_mask);
     hfrr_put_u32(p + HFRR_STATUS_RX_ERRORS, d->rx_errors);
     hfrr_put_u64(p + HFRR_STATUS_SAMPLES_SENT, d->samples_sent);

@@ -8,11 +8,11 @@ starts the drive; ``stop`` switches coil and heater off.
 
 The rig's clock runs from ``connect``; the plant is simulated continuously (at rest with the
 coil off between tests). ``poll`` produces the samples that are due at wall-clock time x
-``speed``, in blocks of at most ``max_block_s`` of wall time; ``speed=None`` runs as fast as
-the kernel goes, in blocks of ``max_fast_block_s`` of simulated time (``max_drive_block_s``
-once the drive runs: per-block work is then amortised over more samples; the heating
-phase and the centring move keep the shorter blocks, so phase changes happen as
-promptly as before). While the drive runs at ``speed=None`` the rig computes one block
+``speed``, in blocks of at most :data:`MAX_BLOCK_S` of wall time; ``speed=None`` runs as fast
+as the kernel goes, in blocks of :data:`MAX_FAST_BLOCK_S` of simulated time
+(:data:`MAX_DRIVE_BLOCK_S` once the drive runs: per-block work is then amortised over more
+samples; the heating phase and the centring move keep the shorter blocks, so phase changes
+happen as promptly as before). While the drive runs at ``speed=None`` the rig computes one block
 ahead on a thread of its own (the kernel runs without the GIL, so it overlaps the caller's
 work on the block it has); a command (stop, close) drops that block undelivered, so no
 sample computed after a stop decision is ever seen (the plant has run on for that block:
@@ -21,7 +21,7 @@ stays that of the last delivered sample). Meanwhile the interpreter's thread swi
 interval is :data:`AHEAD_SWITCH_INTERVAL_S` (restored by ``close``): with the default 5 ms
 the kernel's thread, back from a block, waited up to 5 ms for the GIL while the worker and
 the recorder ran Python. A block produced more
-than ``overrun_s`` behind the clock counts as an overrun, and the clock is re-based
+than :data:`OVERRUN_S` behind the clock counts as an overrun, and the clock is re-based
 (simulated time slows down rather than jumping). Idle, the rig runs at real time.
 """
 
@@ -54,6 +54,14 @@ from server.params import LoadSplit, PlantParams, RigParams
 
 #: Thread switch interval while blocks are computed ahead, s (the interpreter's default: 5 ms).
 AHEAD_SWITCH_INTERVAL_S = 5e-4
+#: Longest paced block, s of wall time.
+MAX_BLOCK_S = 0.02
+#: Longest block at ``speed=None`` (heating, centring), s of simulated time.
+MAX_FAST_BLOCK_S = 0.5
+#: Longest block at ``speed=None`` while the drive runs, s of simulated time.
+MAX_DRIVE_BLOCK_S = 2.0
+#: A paced block produced more than this behind the clock is an overrun, s.
+OVERRUN_S = 0.05
 
 
 def _idle_controller(period_s: float) -> Controller:
@@ -77,10 +85,6 @@ class SimulatedRig:
         plant: PlantParams | None = None,
         rig: RigParams | None = None,
         split: LoadSplit | None = None,
-        max_block_s: float = 0.02,
-        max_fast_block_s: float = 0.5,
-        max_drive_block_s: float = 2.0,
-        overrun_s: float = 0.05,
     ) -> None:
         if speed is not None and speed <= 0:
             raise ValueError("speed must be positive (or None for as fast as possible)")
@@ -89,10 +93,6 @@ class SimulatedRig:
         self.plant = plant or PlantParams.model_validate({})
         self.rig = rig or RigParams.model_validate({})
         self.split = split or LoadSplit.model_validate({})
-        self.max_block_s = max_block_s
-        self.max_fast_block_s = max_fast_block_s
-        self.max_drive_block_s = max_drive_block_s
-        self.overrun_s = overrun_s
         self._lock = threading.Lock()
         self._sim: Simulation | None = None
         self._pending: tuple[DriveConfig, Gains] | None = None
@@ -355,13 +355,13 @@ class SimulatedRig:
     def _due(self, sim: Simulation, now: float) -> int:
         if self._started and self.speed is None:
             drive = self._driving and self._centring is None
-            block_s = self.max_drive_block_s if drive else self.max_fast_block_s
+            block_s = MAX_DRIVE_BLOCK_S if drive else MAX_FAST_BLOCK_S
             return max(1, round(block_s / self.rig.control_period_s))
-        cap = max(1, round(self.max_block_s * self._rate()))
+        cap = max(1, round(MAX_BLOCK_S * self._rate()))
         due = self._k_wall0 + int((now - self._wall0) * self._rate()) - sim.k
         lag = due / self._rate()
         self._lag_s = max(0.0, lag)
-        if lag > self.overrun_s:
+        if lag > OVERRUN_S:
             self._overruns += 1
             self._rebase(now)
             return cap
