@@ -496,7 +496,7 @@ class _FixedPayload:
     LAYOUT: ClassVar[Layout]
     PAYLOAD_LEN: ClassVar[int]
     #: Fields holding a wire code: an enum (the value must be a member) or a flag type (no
-    #: reserved bit may be set); :meth:`_check_codes` converts them.
+    #: reserved bit may be set); converted on construction, before :meth:`_validate`.
     CODES: ClassVar[dict[str, type[IntEnum] | type[IntFlag]]] = {}
 
     def __init_subclass__(cls) -> None:
@@ -508,14 +508,19 @@ class _FixedPayload:
     def _layout(cls) -> Layout:
         return LAYOUTS[cls.TYPE.name]
 
-    def _check_codes(self) -> None:
-        """Each field of ``CODES`` as its enum / flag type, or BAD_VALUE at its offset."""
+    def __post_init__(self) -> None:
+        """Each field of ``CODES`` as its enum / flag type, then :meth:`_validate`; BAD_VALUE
+        at the offending field's offset."""
         for name, kind in self.CODES.items():
             value = getattr(self, name)
             if issubclass(kind, IntFlag):
                 _set(self, name, _flags(kind, self.LAYOUT, name, value, defined_bits(kind)))
             else:
                 _set(self, name, _enum_value(kind, self.LAYOUT, name, value))
+        self._validate()
+
+    def _validate(self) -> None:
+        """The message's other field checks (ranges, float32 rounding, consistency)."""
 
     def payload(self) -> bytes:
         """The ``PAYLOAD_LEN``-byte payload: the fields of ``LAYOUT``, packed in wire order."""
@@ -549,7 +554,7 @@ class Hello(_FixedPayload):
     capabilities: Capability
     sample_rate_hz: int
 
-    def __post_init__(self) -> None:
+    def _validate(self) -> None:
         _uint(HELLO_LAYOUT, "protocol_version", self.protocol_version, minimum=1)
         fid = self.firmware_id
         if (
@@ -672,9 +677,8 @@ class Configure(_FixedPayload):
     heater_kp_per_k: float = 0.10
     heater_ti_s: float = 120.0
 
-    def __post_init__(self) -> None:
+    def _validate(self) -> None:
         lay = self.LAYOUT
-        self._check_codes()
         _uint(lay, "decimation", self.decimation, minimum=1)
         _uint(lay, "heartbeat_timeout_ms", self.heartbeat_timeout_ms, minimum=1)
         for f in lay.fields:
@@ -755,9 +759,6 @@ class Heartbeat(_FixedPayload):
     TYPE: ClassVar[MsgType] = MsgType.HEARTBEAT
     CODES: ClassVar[dict[str, type[IntEnum] | type[IntFlag]]] = {"flags": HeartbeatFlags}
     flags: HeartbeatFlags = HeartbeatFlags.NONE
-
-    def __post_init__(self) -> None:
-        self._check_codes()
 
 
 #: One SAMPLES record: 24 bytes, little-endian, packed (fields: :data:`SAMPLE_RECORD_LAYOUT`).
@@ -938,7 +939,7 @@ class Slow(_FixedPayload):
     ambient_rh_pct: float
     motion_start_index: int = MOTION_NOT_STARTED
 
-    def __post_init__(self) -> None:
+    def _validate(self) -> None:
         lay = self.LAYOUT
         _uint(lay, "sample_index", self.sample_index)
         _uint(lay, "motion_start_index", self.motion_start_index)
@@ -990,7 +991,7 @@ class Centring(_FixedPayload):
     result: CentringResult = CentringResult.CENTRED
     bursts: int = 0
 
-    def __post_init__(self) -> None:
+    def _validate(self) -> None:
         lay = self.LAYOUT
         _uint(lay, "start_index", self.start_index)
         _uint(lay, "drive_index", self.drive_index)
@@ -998,7 +999,6 @@ class Centring(_FixedPayload):
             raise _bad_value(lay.offset("drive_index"), "drive_index before start_index")
         for name in ("start_offset_m", "offset_m", "holding_v"):
             _set(self, name, _f32(lay, name, getattr(self, name)))
-        self._check_codes()
         if (self.result == CentringResult.MOVING) != (self.drive_index == MOTION_NOT_STARTED):
             raise _bad_value(
                 lay.offset("result"), f"{self.result!r} with drive_index {self.drive_index}"
@@ -1043,9 +1043,8 @@ class Status(_FixedPayload):
     samples_sent: int = 0
     samples_dropped: int = 0
 
-    def __post_init__(self) -> None:
+    def _validate(self) -> None:
         lay = self.LAYOUT
-        self._check_codes()
         if (self.state == State.TRIPPED) != bool(self.trip_mask):
             raise _bad_value(
                 lay.offset("trip_mask"),
@@ -1064,7 +1063,7 @@ class Ack(_FixedPayload):
     acked_seq: int
     acked_type: int
 
-    def __post_init__(self) -> None:
+    def _validate(self) -> None:
         _uint(self.LAYOUT, "acked_seq", self.acked_seq)
         _set(self, "acked_type", _uint(self.LAYOUT, "acked_type", self.acked_type))
 
@@ -1084,10 +1083,9 @@ class Nack(_FixedPayload):
     error: ErrorCode
     detail: int = 0
 
-    def __post_init__(self) -> None:
+    def _validate(self) -> None:
         _uint(self.LAYOUT, "acked_seq", self.acked_seq)
         _set(self, "acked_type", _uint(self.LAYOUT, "acked_type", self.acked_type))
-        self._check_codes()
         _uint(self.LAYOUT, "detail", self.detail)
 
 
