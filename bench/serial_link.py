@@ -27,16 +27,10 @@ import psutil
 
 from server.devices.dsp import protocol as P
 from server.devices.dsp.serial_rig import SerialDspRig
-from server.devices.rig import DriveConfig
+from server.spec import TestSpec
 
-CONFIG = DriveConfig(
-    controller="dac",
-    frequency_hz=50.0,
-    amplitude_m=200e-6,
-    normal_force_n=6.0,
-    ramp_s=0.3,
-    travel_limit_m=1e-3,
-)
+#: DAC at 50 Hz / 200 um, 6 N, 1 mm travel limit: the spec an operator would send.
+CONFIG = TestSpec(controller="dac", frequency_hz=50, amplitude_um=200, ramp_s=0.3).drive_config()
 
 
 def cpu_s() -> float:

@@ -2,21 +2,22 @@
 
 from __future__ import annotations
 
-from server.devices.rig import DriveConfig
 from server.devices.sim.options import SimulationOptions
 from server.devices.sim.simulated_rig import SimulatedRig
 from server.params import CONTROL_PERIOD_S
+from server.spec import TestSpec
 
-HEATED = DriveConfig(
+#: DAC at 50 Hz / 200 um, 2 N, in the reference-high fluid heated to 60 degC.
+HEATED = TestSpec(
     controller="dac",
-    frequency_hz=50.0,
-    amplitude_m=200e-6,
-    normal_force_n=2.0,
+    frequency_hz=50,
+    amplitude_um=200,
     ramp_s=0.3,
-    travel_limit_m=1e-3,
+    normal_force_n=2.0,
     fluid_temperature_c=60.0,
-    simulation=SimulationOptions(fluid="reference-high", seed=1),
-)
+    fluid="reference-high",
+    simulation=SimulationOptions(seed=1),
+).drive_config()
 
 
 def _polled(rig: SimulatedRig) -> float:
