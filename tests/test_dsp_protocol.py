@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import re
 import struct
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -125,10 +126,14 @@ messages: st.SearchStrategy[p.Message] = st.one_of(
     ),
 )
 
+#: DAC at 50 Hz / 100 um with the paper's gains (also the document's CONFIGURE vector).
+DAC_CONFIGURE = p.Configure(
+    p.ControllerCode.DAC, 50.0, 100e-6, kp=5e4, ki=5e6, kpb=5e4, kib=5e6, ramp_s=0.5
+)
 # One hand-written example per message type.
 EXAMPLES: list[p.Message] = [
     p.Hello(2, "hfrr-dsp 2.0.0", p.Capability.DAC | p.Capability.PI | p.Capability.HEATER, 10_000),
-    p.Configure(p.ControllerCode.DAC, 50.0, 100e-6, kp=5e4, ki=5e6, kpb=5e4, kib=5e6, ramp_s=0.5),
+    DAC_CONFIGURE,
     p.Configure(p.ControllerCode.OPEN_LOOP, 30.0, voltage_amplitude_v=10.0, decimation=25),
     p.Configure(
         p.ControllerCode.DAC,
@@ -461,7 +466,7 @@ def _hello_payload(
     return struct.pack("<B32sII", version, fid, 0, rate)
 
 
-_CFG = EXAMPLES[1].payload()
+_CFG = DAC_CONFIGURE.payload()
 
 
 @pytest.mark.parametrize(
@@ -827,23 +832,10 @@ DOC_VECTORS: list[tuple[p.Message, int]] = [
     (p.Heartbeat(p.HeartbeatFlags.REQUEST_STATUS), 2),
     (p.Ack(1, p.MsgType.START), 1),
     (
-        p.Configure(
-            p.ControllerCode.DAC,
-            50.0,
-            100e-6,
-            kp=5e4,
-            ki=5e6,
-            kpb=5e4,
-            kib=5e6,
-            ramp_s=0.5,
-            travel_limit_m=1e-3,
-            voltage_limit_v=42.0,
-            heartbeat_timeout_ms=500,
+        replace(
+            DAC_CONFIGURE,
             flags=p.ConfigFlags.ANTIWINDUP | p.ConfigFlags.HEATER,
             heater_setpoint_c=60.0,
-            temperature_limit_c=80.0,
-            heater_kp_per_k=0.1,
-            heater_ti_s=120.0,
         ),
         0,
     ),
@@ -912,26 +904,37 @@ def test_every_layout_field_is_a_row_of_the_document(layout: p.Layout) -> None:
     ("layout", "size"),
     [
         (p.HEADER_LAYOUT, p.HEADER_LEN),
-        (p.HELLO_LAYOUT, p.Hello.PAYLOAD_LEN),
-        (p.CONFIGURE_LAYOUT, p.Configure.PAYLOAD_LEN),
-        (p.HEARTBEAT_LAYOUT, p.Heartbeat.PAYLOAD_LEN),
+        (p.Hello.LAYOUT, 41),
+        (p.Configure.LAYOUT, 64),
+        (p.Heartbeat.LAYOUT, 1),
         (p.SAMPLES_HEAD_LAYOUT, p.SAMPLES_HEAD_LEN),
         (p.SAMPLE_RECORD_LAYOUT, p.SAMPLE_RECORD_LEN),
-        (p.SLOW_LAYOUT, p.Slow.PAYLOAD_LEN),
-        (p.CENTRING_LAYOUT, p.Centring.PAYLOAD_LEN),
-        (p.STATUS_LAYOUT, p.Status.PAYLOAD_LEN),
-        (p.ACK_LAYOUT, p.Ack.PAYLOAD_LEN),
-        (p.NACK_LAYOUT, p.Nack.PAYLOAD_LEN),
+        (p.Slow.LAYOUT, 32),
+        (p.Centring.LAYOUT, 30),
+        (p.Status.LAYOUT, 20),
+        (p.Ack.LAYOUT, 5),
+        (p.Nack.LAYOUT, 8),
     ],
     ids=lambda v: getattr(v, "name", str(v)),
 )
 def test_messages_are_sized_by_their_layout(layout: p.Layout, size: int) -> None:
     assert layout.size == size
+    assert p.LAYOUTS[layout.name] is layout
     assert all(f.code in p.STRUCT_CODES and f.unit and f.description for f in layout.fields)
 
 
+@pytest.mark.parametrize(
+    "cls",
+    [p.Hello, p.Configure, p.Heartbeat, p.Slow, p.Centring, p.Status, p.Ack, p.Nack],
+    ids=lambda c: c.__name__,
+)
+def test_fixed_messages_take_the_layout_of_their_type(cls: type) -> None:
+    assert cls.LAYOUT is p.LAYOUTS[cls.TYPE.name]
+    assert cls.LAYOUT.size == cls.PAYLOAD_LEN
+
+
 def test_field_at_names_every_byte_of_configure() -> None:
-    lay = p.CONFIGURE_LAYOUT
+    lay = p.Configure.LAYOUT
     assert [lay.field_at(b) for b in (0, 1, 2, 3, 24, 27, 44, 47, 48, 52, 56, 63)] == [
         "controller",
         "flags",
@@ -954,7 +957,7 @@ def test_configure_nacks_name_the_offset_of_the_layout() -> None:
     for name in ("frequency_hz", "travel_limit_m", "voltage_limit_v", "temperature_limit_c"):
         with pytest.raises(p.ProtocolError) as err:
             p.Configure(**{"controller": p.ControllerCode.DAC, "frequency_hz": 50.0, name: -1.0})
-        assert err.value.detail == p.CONFIGURE_LAYOUT.offset(name)
+        assert err.value.detail == p.Configure.LAYOUT.offset(name)
 
 
 def test_controller_map_is_one_to_one_and_matches_the_capability_bits() -> None:

@@ -17,7 +17,7 @@ from numba import njit
 
 from server.params import LoadSplit, PlantParams, RigParams
 
-# Plant parameter vector.
+# Plant parameter vector: slots PP_R .. PP_SVS hold the PlantParams fields in their order.
 PP_R = 0
 PP_L = 1
 PP_M = 2
@@ -53,19 +53,7 @@ def plant_vector(params: PlantParams, split: LoadSplit | None = None) -> np.ndar
     """Flat parameter vector for the compiled plant."""
     split = split or LoadSplit()
     pp = np.zeros(PP_SIZE)
-    pp[PP_R] = params.R
-    pp[PP_L] = params.L
-    pp[PP_M] = params.M
-    pp[PP_KS] = params.Ks
-    pp[PP_K] = params.k
-    pp[PP_C] = params.C
-    pp[PP_S0] = params.sigma0
-    pp[PP_S1] = params.sigma1
-    pp[PP_S2] = params.sigma2
-    pp[PP_FC] = params.Fc
-    pp[PP_FS] = params.Fs
-    pp[PP_VS] = params.vs
-    pp[PP_SVS] = params.sigma_vs
+    pp[PP_R:PP_SHARE] = [getattr(params, name) for name in PlantParams.model_fields]
     pp[PP_SHARE] = split.contact_share(params)
     pp[PP_INV_M] = 1.0 / params.M
     pp[PP_INV_L] = 1.0 / params.L
