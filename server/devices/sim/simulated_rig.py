@@ -31,6 +31,7 @@ import sys
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
@@ -108,6 +109,7 @@ class SimulatedRig:
         #: when the drive had ended before it was due)
         self._ahead: deque[Future[tuple[dict[str, float] | None, SampleBlock | None]]] = deque()
         self._ahead_pool: ThreadPoolExecutor | None = None
+        self._potential_pool: ThreadPoolExecutor | None = None
         self._scar_pinned = False
         self._switch_interval_s: float | None = None
         self._motion = MotionState(False)
@@ -344,9 +346,10 @@ class SimulatedRig:
         self.stop()
         with self._lock:
             self._sim = None
-        if self._ahead_pool is not None:
-            self._ahead_pool.shutdown(wait=True)
-            self._ahead_pool = None
+        for pool in (self._ahead_pool, self._potential_pool):
+            if pool is not None:
+                pool.shutdown(wait=True)
+        self._ahead_pool = self._potential_pool = None
         if self._switch_interval_s is not None:
             sys.setswitchinterval(self._switch_interval_s)
             self._switch_interval_s = None
@@ -399,16 +402,29 @@ class SimulatedRig:
         if self._sim is not None:
             self._sim.contact_mu_factor = 1.0
 
-    def _advance_bench(self, sim: Simulation, n: int) -> tuple[dict[str, np.ndarray], np.ndarray]:
-        """Slow rows and contact potential of the next ``n`` samples; the fluid's contact
-        friction for them goes to the plant (per block)."""
+    def _advance_bench(
+        self, sim: Simulation, n: int, *, overlap: bool = False
+    ) -> tuple[dict[str, np.ndarray], Callable[[], np.ndarray]]:
+        """Slow rows of the next ``n`` samples and a call giving their contact potential; the
+        fluid's contact friction for them goes to the plant (per block). ``overlap``: the
+        potential (random draws over the block, most of the bench's time) is made on a
+        thread of its own while the caller runs the kernel; the call waits for it, and must
+        be made before the next block (the draws stay in the same order)."""
         bench = self._bench
         if bench is None:
-            return {}, np.full(n, np.nan)
-        step = bench.advance(n * self.rig.control_period_s, self._motion, n)
+            nan = np.full(n, np.nan)
+            return {}, lambda: nan
+        step, samples_open = bench.advance_contact(n * self.rig.control_period_s, self._motion, n)
         if step.contact_mu is not None:
             sim.contact_mu_factor = step.contact_mu / self.split.contact_mu_ref
-        return step.slow, step.contact_potential_v
+        if overlap:
+            if self._potential_pool is None:
+                self._potential_pool = ThreadPoolExecutor(1, thread_name_prefix="hfrr-sim-film")
+            return step.slow, self._potential_pool.submit(
+                bench.contact_potential_v, samples_open, n
+            ).result
+        potential = bench.contact_potential_v(samples_open, n)
+        return step.slow, lambda: potential
 
     def _run(self, sim: Simulation, n: int) -> tuple[Block, bool, dict[str, float]]:
         """The next ``n`` samples (fewer when the centring move ends): the block, whether it is
@@ -428,10 +444,11 @@ class SimulatedRig:
         was_driving = self._driving
         if self._centring is not None:  # it may end within n: the bench follows the samples
             b, centring, centred = self._run(sim, n)
-            slow, potential = self._advance_bench(sim, b.n)
+            slow, made = self._advance_bench(sim, b.n)
         else:
-            slow, potential = self._advance_bench(sim, n)
+            slow, made = self._advance_bench(sim, n, overlap=self.speed is None)
             b, centring, centred = self._run(sim, n)
+        potential = made()
         d = b.data
         if self._driving and not centring:
             m = self._motion

@@ -18,7 +18,7 @@ and sources: ``docs/model.md`` ("Bath temperature", "Contact, film and wear", "L
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -211,22 +211,39 @@ class TriboBench:
     def advance(self, dt_s: float, motion: MotionState, n_samples: int = 0) -> BenchStep:
         """Advance ``dt_s`` seconds (a block of ``n_samples`` fast samples); see the module
         docstring. The contact model sees the true fluid temperature at the step's start."""
+        step, samples_open = self.advance_contact(dt_s, motion, n_samples)
+        return replace(step, contact_potential_v=self.contact_potential_v(samples_open, n_samples))
+
+    def advance_contact(
+        self, dt_s: float, motion: MotionState, n_samples: int = 0
+    ) -> tuple[BenchStep, np.ndarray | None]:
+        """:meth:`advance` without the contact potential (an empty array in the step): the
+        step and the contact's state at each sample (True = open; None without a fluid),
+        from which :meth:`contact_potential_v` makes the potential. The potential is the
+        contact's next random draws, so it must be made before the next step."""
         if dt_s < 0:
             raise ValueError(f"dt_s must be >= 0, got {dt_s}")
         fluid_c = self.bath.plant.fluid_c
         slow = self._slow(dt_s)
+        none = np.zeros(0)
         if self.contact is None:
-            return BenchStep(slow, None, np.full(n_samples, np.nan), None)
+            return BenchStep(slow, None, none, None), None
         if motion.normal_force_n <= 0.0:  # the ball is lifted: no contact, electrically open
             state = self.contact.state
-            potential = self.contact.contact_potential_v(np.ones(n_samples, dtype=bool))
-            return BenchStep(slow, state.mu, potential, state)
+            return BenchStep(slow, state.mu, none, state), np.ones(n_samples, dtype=bool)
         state, samples_open = self.contact.step_samples(
             dt_s, motion.sliding_m(dt_s), fluid_c, motion.normal_force_n, n_samples
         )
         if not motion.driving:
             samples_open = np.zeros(n_samples, dtype=bool)  # at rest: metal contact
-        return BenchStep(slow, state.mu, self.contact.contact_potential_v(samples_open), state)
+        return BenchStep(slow, state.mu, none, state), samples_open
+
+    def contact_potential_v(self, samples_open: np.ndarray | None, n_samples: int) -> np.ndarray:
+        """The contact potential of a step's ``n_samples`` samples (V; NaN without a fluid)
+        from :meth:`advance_contact`'s sample states."""
+        if self.contact is None or samples_open is None:
+            return np.full(n_samples, np.nan)
+        return self.contact.contact_potential_v(samples_open)
 
     def _slow(self, dt_s: float) -> dict[str, np.ndarray]:
         self._carry_s += dt_s
