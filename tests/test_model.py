@@ -197,11 +197,12 @@ def test_cycle_batches_keep_the_run_statistics_of_their_rows() -> None:
     assert len(whole) == n and whole[-1] == rows[-1] and list(whole)[3] == rows[3]
     assert CycleBatch.from_rows(rows).columns["t_s"].tolist() == cols["t_s"].tolist()
     run = RunRecord(run_id="r", spec=TestSpec(), started_at=0.0)
-    for a in range(0, n, 64):  # batches of the analyzer's sizes
-        run.add_cycles(CycleBatch({f: v[a : a + 64] for f, v in cols.items()}))
+    starts = [*range(100), *range(100, n, 64)]  # live blocks (a cycle each), then batch runs
+    for a, b in zip(starts, [*starts[1:], n], strict=True):
+        run.add_cycles(CycleBatch({f: v[a:b] for f, v in cols.items()}))
     got = (run.n_cycles, run.mu_sum, run.mu_n, run.film_sum, run.film_n)
     ref = _run_stats_one_by_one(rows)
     assert got == pytest.approx(ref[:5], rel=1e-12)
     assert (run.peak_voltage_v, run.t_converge_s) == (ref[5], ref[6])
     assert run.t_converge_s is not None and run.t_converge_s <= 0.02 * (n - 40) + 1e-9
-    assert [c.index for c in run.cycles][-3:] == [n - 3, n - 2, n - 1]
+    assert [c.index for c in run.cycles] == list(range(n))  # fewer than MAX_CYCLES_KEPT

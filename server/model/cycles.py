@@ -92,6 +92,18 @@ class CycleBatch(Sequence[CycleMetrics]):
         self._rows: list[CycleMetrics] | None = None
 
     @classmethod
+    def of_table(cls, index: np.ndarray, table: np.ndarray) -> CycleBatch:
+        """A batch over ``table`` (float64, one C-contiguous row per :data:`CYCLE_FIELDS`
+        field, in that order; a column per cycle) and the cycles' ``index`` (int64), without
+        copies or checks: the analyzer's path, once per block."""
+        batch = cls.__new__(cls)
+        cols = dict(zip(CYCLE_FIELDS, table, strict=True))
+        cols["index"] = index
+        batch.columns = cols
+        batch._rows = None
+        return batch
+
+    @classmethod
     def from_rows(cls, rows: Sequence[CycleMetrics]) -> CycleBatch:
         """The batch of ``rows`` (a batch is returned as it is)."""
         if isinstance(rows, CycleBatch):

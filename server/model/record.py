@@ -19,6 +19,8 @@ from server.spec import TestSpec
 
 #: Cycles a run keeps in memory for its summary (the run log stores all of them).
 MAX_CYCLES_KEPT = 20000
+#: Batches of them kept before they are merged into one.
+_BATCHES_KEPT = 32
 
 
 def new_run_id(rig_id: str) -> str:
@@ -85,10 +87,13 @@ class RunRecord:
             self.t_converge_s = float(c["t_s"][bad[-1] + 1]) if bad[-1] + 1 < n else None
         elif self.t_converge_s is None:
             self.t_converge_s = float(c["t_s"][0])
-        self._recent.append(batch.tail(MAX_CYCLES_KEPT))
-        kept = sum(len(b) for b in self._recent)
-        while kept - len(self._recent[0]) >= MAX_CYCLES_KEPT:
-            kept -= len(self._recent.pop(0))
+        recent = self._recent
+        recent.append(batch.tail(MAX_CYCLES_KEPT))
+        if len(recent) > _BATCHES_KEPT:  # live blocks bring a cycle each: merge them
+            recent[:] = [CycleBatch.concat(recent).tail(MAX_CYCLES_KEPT)]
+        kept = sum(len(b) for b in recent)
+        while kept - len(recent[0]) >= MAX_CYCLES_KEPT:
+            kept -= len(recent.pop(0))
 
     @property
     def cycles(self) -> list[CycleMetrics]:

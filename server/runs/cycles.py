@@ -20,7 +20,7 @@ import numpy as np
 
 from server.devices.rig import FILM_THRESHOLD_V, SampleBlock
 from server.metrics import N_HARMONICS, harmonic_basis
-from server.model.cycles import CycleBatch, CycleMetrics
+from server.model.cycles import CYCLE_FIELDS, CycleBatch, CycleMetrics
 from server.runs import cycle_kernel as ck
 
 #: Buffer rows (server.runs.cycle_kernel.ROW_*) by column name.
@@ -145,30 +145,68 @@ class CycleAnalyzer:
 
     def _batch(self, out: np.ndarray) -> CycleBatch:
         """The usable cycles among the kernel's output rows, as columns."""
+        if out.shape[0] <= _FEW:
+            return self._few(out)
         used = np.flatnonzero(out[:, ck.C_USABLE] != 0.0)
         if used.size == 0:
             return _EMPTY
         r = out[used]
+        table = np.empty((len(CYCLE_FIELDS), used.size))
+        np.multiply(r[:, _FROM_KERNEL].T, _SCALE, out=table[1:-1])
         ends = r[:, ck.C_END]
-        temps = self._temperature_at(ends) if self._slow_t.size else np.full(used.size, math.nan)
-        t0 = self.t0
-        return CycleBatch(
-            {
-                "index": self.index + used,
-                # Python's round (correctly rounded), as the values always were
-                "t_s": np.array([round(e - t0, 9) for e in ends.tolist()]),
-                "amplitude_um": r[:, ck.C_AMP] * 1e6,
-                "target_um": r[:, ck.C_TARGET] * 1e6,
-                "offset_um": r[:, ck.C_DC] * 1e6,
-                "thd": r[:, ck.C_THD],
-                "friction_mean_n": r[:, ck.C_FRICTION],
-                "friction_coefficient": r[:, ck.C_MU],
-                "normal_force_n": r[:, ck.C_FN],
-                "peak_voltage_v": r[:, ck.C_PEAK_V],
-                "film_pct": r[:, ck.C_FILM],
-                "fluid_temperature_c": temps,
-            }
-        )
+        # Python's round (correctly rounded), as the values always were
+        table[0] = [round(e - self.t0, 9) for e in ends.tolist()]
+        table[-1] = self._temperature_at(ends) if self._slow_t.size else math.nan
+        return CycleBatch.of_table(self.index + used, table)
 
+    def _few(self, out: np.ndarray) -> CycleBatch:
+        """:meth:`_batch` for a live block's cycle or two, in plain Python (the same values:
+        the per-call cost of the array code exceeds the work here)."""
+        rows = [(i, r) for i, r in enumerate(out.tolist()) if r[ck.C_USABLE]]
+        if not rows:
+            return _EMPTY
+        ends = [r[ck.C_END] for _, r in rows]
+        if self._slow_t.size:
+            temps = self._temperature_at(np.array(ends)).tolist()
+        else:
+            temps = [math.nan] * len(rows)
+        table = [
+            [round(e - self.t0, 9), *(r[c] * s for c, s in _FROM_KERNEL_SCALED), temp]
+            for (_, r), e, temp in zip(rows, ends, temps, strict=True)
+        ]
+        index = np.array([self.index + i for i, _ in rows], dtype=np.int64)
+        return CycleBatch.of_table(index, np.array(table).T.copy())
+
+
+#: The kernel's output columns of the CYCLE_FIELDS between ``t_s`` and the temperature, and
+#: their scale (m to µm for the amplitude, target and offset).
+_FROM_KERNEL = np.array(
+    [
+        ck.C_AMP,
+        ck.C_TARGET,
+        ck.C_DC,
+        ck.C_THD,
+        ck.C_FRICTION,
+        ck.C_MU,
+        ck.C_FN,
+        ck.C_PEAK_V,
+        ck.C_FILM,
+    ]
+)
+_SCALE = np.array([1e6, 1e6, 1e6, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0])[:, None]
+_FROM_KERNEL_SCALED = tuple(zip(_FROM_KERNEL.tolist(), _SCALE[:, 0].tolist(), strict=True))
+#: Up to this many cycles in a block, their metrics are gathered in plain Python.
+_FEW = 4
+assert CYCLE_FIELDS[1:-1] == (
+    "amplitude_um",
+    "target_um",
+    "offset_um",
+    "thd",
+    "friction_mean_n",
+    "friction_coefficient",
+    "normal_force_n",
+    "peak_voltage_v",
+    "film_pct",
+)
 
 _EMPTY = CycleBatch.concat([])
