@@ -13,7 +13,6 @@ import sys
 
 import serial
 
-from server.devices.dsp.emulator import FIRMWARE_ID, Bench, DspEmulator, Faults
 from server.devices.dsp.protocol import PROTOCOL_VERSION, Capability
 from server.devices.dsp.transports import (
     PtyTransport,
@@ -74,7 +73,7 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
         help="watchdog timeout, ms (default: the one in CONFIGURE)",
     )
     p.add_argument("--normal-force-n", type=float, default=6.0, help="dead-weight load, N")
-    p.add_argument("--firmware-id", default=FIRMWARE_ID)
+    p.add_argument("--firmware-id", default=None, help="id in HELLO (default: the emulator's)")
     b = p.add_argument_group("simulated bench (the simulated rig's SimulationOptions)")
     b.add_argument("--fluid", default=None, help="simulated fluid (hfrr fluids); none: lumped")
     b.add_argument("--sim-seed", type=int, default=0, help="seed of bath, film and lab air")
@@ -131,6 +130,10 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
 
 def run_from_args(args: argparse.Namespace) -> int:
     """Open the port, print where it is, serve until SIGTERM/SIGINT. Returns the exit code."""
+    # the plant and bench (numba, scipy) load only to run: every other ``hfrr`` command
+    # builds this parser too
+    from server.devices.dsp.emulator import FIRMWARE_ID, Bench, DspEmulator, Faults
+
     if not 1 <= args.protocol_version <= 255:
         print("hfrr dsp-emulator: --protocol-version must be in 1..255", file=sys.stderr)
         return 2
@@ -173,7 +176,7 @@ def run_from_args(args: argparse.Namespace) -> int:
         heartbeat_timeout_ms=args.heartbeat_timeout_ms,
         normal_force_n=args.normal_force_n,
         seed=args.seed,
-        firmware_id=args.firmware_id,
+        firmware_id=args.firmware_id or FIRMWARE_ID,
         bench=Bench(fluid=args.fluid, seed=args.sim_seed, speed=args.speed),
     )
     if isinstance(transport, TcpServerTransport):
