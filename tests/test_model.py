@@ -192,6 +192,8 @@ def test_cycle_batches_keep_the_run_statistics_of_their_rows() -> None:
     cols["amplitude_um"][-40:] = 100.2  # a final stretch in band
     cols["friction_coefficient"][::7] = np.nan
     cols["film_pct"][::5] = np.nan
+    cols["peak_voltage_v"][[5, 300]] = np.nan  # a batch's other cycles still count:
+    cols["peak_voltage_v"][301] = 9.0  # the run's peak, in the batch with a NaN
     whole = CycleBatch(cols)
     rows = whole.rows()
     assert len(whole) == n and whole[-1] == rows[-1] and list(whole)[3] == rows[3]

@@ -78,7 +78,8 @@ class RunRecord:
             v = c[name][np.isfinite(c[name])]
             setattr(self, total, getattr(self, total) + float(v.sum()))
             setattr(self, count, getattr(self, count) + int(v.size))
-        self.peak_voltage_v = max(self.peak_voltage_v, float(np.max(c["peak_voltage_v"])))
+        # fmax skips NaN as the per-row max() did
+        self.peak_voltage_v = max(self.peak_voltage_v, float(np.fmax.reduce(c["peak_voltage_v"])))
         target = c["target_um"]
         with np.errstate(divide="ignore", invalid="ignore"):
             ok = (target > 0) & (np.abs(c["amplitude_um"] / target - 1.0) <= tol)
