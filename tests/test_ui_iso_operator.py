@@ -58,13 +58,15 @@ srv_max = module_server("ui-iso-operator", "--speed", "max", name="srv_max")
 def add_user(s: Server, name: str) -> str:
     """``hfrr user add NAME --role operator``: the token from the login URL it prints."""
     d = str(s.data_dir)
-    out = subprocess.run(
+    done = subprocess.run(
         [*HFRR, "user", "add", name, "--role", "operator", "--url", s.base, "--data-dir", d],
         capture_output=True,
         text=True,
-        check=True,
+        check=False,
         env={**os.environ},
-    ).stdout
+    )
+    assert done.returncode == 0, done.stderr
+    out = done.stdout
     assert out.startswith(f"{name} (operator): {s.base}/login?token="), out
     return unquote(out.strip().split("token=", 1)[1])
 

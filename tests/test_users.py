@@ -143,3 +143,44 @@ def test_legacy_tokens_keep_working_and_env_tokens_too(server_factory: Any) -> N
         assert c.post("/api/rig/abort").status_code == 403
     with srv.client(srv.tokens()["operator"]) as c:  # the file's token is replaced by env's
         assert c.get("/api/rig").status_code == 401
+
+
+def test_adding_users_while_another_process_writes_never_hits_a_locked_database(
+    tmp_path: Path,
+) -> None:
+    """``hfrr user add`` beside a running server: each add must wait for the database's
+    write lock, not fail with "database is locked" (a read, then a write, in one SQLite WAL
+    transaction fails at once when another connection wrote in between)."""
+    import threading
+
+    from sqlalchemy import text
+
+    url = default_url(tmp_path)
+    server_db, cli_db = RunDatabase(url), RunDatabase(url)
+    stop = threading.Event()
+    errors: list[BaseException] = []
+
+    def server_writes() -> None:  # another writer committing all the time
+        with server_db.engine.connect() as conn:
+            conn.exec_driver_sql("CREATE TABLE IF NOT EXISTS beat (n INTEGER)")
+            conn.commit()
+            while not stop.is_set():
+                conn.execute(text("INSERT INTO beat VALUES (1)"))
+                conn.commit()
+
+    writer = threading.Thread(target=server_writes)
+    writer.start()
+    try:
+        users = UserStore(cli_db.engine)
+        for i in range(150):
+            try:
+                users.add(f"user {i % 5}", UserRole.OPERATOR)
+            except Exception as exc:  # the failure this test is about
+                errors.append(exc)
+                break
+    finally:
+        stop.set()
+        writer.join()
+        server_db.dispose()
+        cli_db.dispose()
+    assert errors == []

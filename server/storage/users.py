@@ -118,18 +118,18 @@ class UserStore:
     def _put(self, name: str, role: UserRole, secret_hash: str, source: str) -> None:
         now = time.time()
         t = schema.users
+        values = {
+            "role": role.value,
+            "secret_sha256": secret_hash,
+            "created_at": now,
+            "revoked_at": None,
+            "source": source,
+        }
+        # write first: on SQLite (WAL, deferred BEGIN) a read followed by a write fails at
+        # once with "database is locked" when another process (the server) wrote between
+        # them; a transaction whose first statement writes waits for the lock instead
         with self.engine.begin() as conn:
-            exists = conn.execute(select(t.c.name).where(t.c.name == name)).first()
-            values = {
-                "role": role.value,
-                "secret_sha256": secret_hash,
-                "created_at": now,
-                "revoked_at": None,
-                "source": source,
-            }
-            if exists:
-                conn.execute(update(t).where(t.c.name == name).values(**values))
-            else:
+            if conn.execute(update(t).where(t.c.name == name).values(**values)).rowcount == 0:
                 conn.execute(insert(t).values(name=name, **values))
             self._end_sessions(conn, name, now, "secret replaced")
 
