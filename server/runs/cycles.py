@@ -178,35 +178,24 @@ class CycleAnalyzer:
         return CycleBatch.of_table(index, np.array(table).T.copy())
 
 
-#: The kernel's output columns of the CYCLE_FIELDS between ``t_s`` and the temperature, and
-#: their scale (m to µm for the amplitude, target and offset).
-_FROM_KERNEL = np.array(
-    [
-        ck.C_AMP,
-        ck.C_TARGET,
-        ck.C_DC,
-        ck.C_THD,
-        ck.C_FRICTION,
-        ck.C_MU,
-        ck.C_FN,
-        ck.C_PEAK_V,
-        ck.C_FILM,
-    ]
-)
-_SCALE = np.array([1e6, 1e6, 1e6, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0])[:, None]
-_FROM_KERNEL_SCALED = tuple(zip(_FROM_KERNEL.tolist(), _SCALE[:, 0].tolist(), strict=True))
+#: The kernel's output column of each CYCLE_FIELDS field between ``t_s`` and the
+#: temperature, and its scale (m to µm for the amplitude, target and offset).
+_KERNEL_COLUMN = {
+    "amplitude_um": (ck.C_AMP, 1e6),
+    "target_um": (ck.C_TARGET, 1e6),
+    "offset_um": (ck.C_DC, 1e6),
+    "thd": (ck.C_THD, 1.0),
+    "friction_mean_n": (ck.C_FRICTION, 1.0),
+    "friction_coefficient": (ck.C_MU, 1.0),
+    "normal_force_n": (ck.C_FN, 1.0),
+    "peak_voltage_v": (ck.C_PEAK_V, 1.0),
+    "film_pct": (ck.C_FILM, 1.0),
+}
+_FROM_KERNEL_SCALED = tuple(_KERNEL_COLUMN[name] for name in CYCLE_FIELDS[1:-1])
+_FROM_KERNEL = np.array([col for col, _ in _FROM_KERNEL_SCALED])
+_SCALE = np.array([scale for _, scale in _FROM_KERNEL_SCALED])[:, None]
+
 #: Up to this many cycles in a block, their metrics are gathered in plain Python.
 _FEW = 4
-assert CYCLE_FIELDS[1:-1] == (
-    "amplitude_um",
-    "target_um",
-    "offset_um",
-    "thd",
-    "friction_mean_n",
-    "friction_coefficient",
-    "normal_force_n",
-    "peak_voltage_v",
-    "film_pct",
-)
 
 _EMPTY = CycleBatch.concat([])
