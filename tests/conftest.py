@@ -226,9 +226,33 @@ def server_factory(tmp_path: Path) -> Iterator[Callable[..., Server]]:
         started.append(srv)
         return srv
 
+    make.started = started  # type: ignore[attr-defined]  # for the failure report below
     yield make
     for srv in started:
         srv.stop()
+
+
+def _servers_of(item: pytest.Item) -> list[Server]:
+    out: list[Server] = []
+    for value in getattr(item, "funcargs", {}).values():
+        if isinstance(value, Server):
+            out.append(value)
+        out.extend(getattr(value, "started", []))
+    return list({id(s): s for s in out}.values())
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) -> Iterator[None]:
+    """A failed test's report shows the end of each of its servers' logs (access lines
+    left out), so that a failure seen only in CI says what the server did."""
+    outcome = yield
+    report = outcome.get_result()
+    if report.when != "call" or not report.failed:
+        return
+    for srv in _servers_of(item):
+        with contextlib.suppress(OSError):
+            lines = [ln for ln in srv.log().splitlines() if '" 200 OK' not in ln]
+            report.sections.append((f"server :{srv.port} log (end)", "\n".join(lines[-60:])))
 
 
 @pytest.fixture

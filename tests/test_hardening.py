@@ -365,6 +365,46 @@ def test_shutdown_switches_the_coil_off_and_logs_interrupted() -> None:
     assert not rig.health().driving
 
 
+def test_a_start_that_fails_after_the_run_began_ends_it_failed_and_the_coil_safe(
+    tmp_path: Path,
+) -> None:
+    """The rig refuses its start once the run is logged (a link that drops between configure
+    and start): the run ends ``failed`` (start_failed) in the log, the caller gets the error,
+    nothing drives, and the next start works."""
+    from server.devices.rig import RigError
+    from server.spec import TestSpec
+    from server.storage.recorder import StorageRecorder
+
+    class FailingStart(SimulatedRig):
+        fail = True
+
+        def start(self) -> None:
+            if self.fail:
+                raise RigError("link dropped")
+            super().start()
+
+    rec = StorageRecorder(tmp_path / "d", rig_id="t")
+    rig = FailingStart(rig_id="t", speed=5.0)
+    svc = RigService(rig, lambda m: None, rig_id="t", recorder=rec)
+    svc.start_worker()
+    try:
+        spec = TestSpec(controller="dac", duration_s=0.5, ramp_s=0.1)
+        with pytest.raises(RigError, match="link dropped"):
+            svc.command("start", spec=spec, by="test").result(30)
+        assert svc.machine.state is RunState.FAILED and not rig.health().driving
+        failed = svc.run
+        assert failed is not None and failed.reason == "start_failed"
+        rig.fail = False
+        svc.command("start", spec=spec, by="test").result(30)
+        wait_for(lambda: svc.machine.state is RunState.COMPLETED, 30)
+    finally:
+        svc.shutdown()
+        rec.close()
+    con = sqlite3.connect(tmp_path / "d" / "runs.db")
+    row = con.execute("SELECT state, reason FROM runs WHERE id = ?", (failed.run_id,)).fetchone()
+    assert row == ("failed", "start_failed")
+
+
 # -- viewer cap, queue bound -------------------------------------------------------------------
 
 

@@ -47,6 +47,7 @@ def test_refuse_policy_refuses_a_queued_standard_run(tmp_path: Path) -> None:
         assert svc.machine.state is RunState.IDLE and svc.run is None
         stored = {i.id: i for i in rec.queue_store().load()}[item.id]
         assert stored.outcome == "refused" and stored.note == item.note
+        assert stored.finished_at is not None and stored.finished_at >= item.created_at
         # a run that follows no standard is not gated: the queue goes on with it
         (plain,) = queue.add([TestSpec(controller="dac", duration_s=0.2)], by="tester")
         queue.step()
@@ -54,6 +55,8 @@ def test_refuse_policy_refuses_a_queued_standard_run(tmp_path: Path) -> None:
         wait_for(lambda: svc.machine.state is RunState.COMPLETED, 60)
         queue.step()
         assert plain.status is QueueStatus.DONE and plain.outcome is RunState.COMPLETED
+        # the finished ones in the order they ended, the refusal first
+        assert [i.id for i in queue.snapshot().items] == [item.id, plain.id]
     finally:
         svc.shutdown()
         rec.close()

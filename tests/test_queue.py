@@ -63,8 +63,8 @@ def test_batch_runs_in_order_with_reorder_and_remove(server: Server) -> None:
         lambda: (q := queue(server)) and all(i["status"] == "done" for i in q["items"]) and q,
         timeout=60,
     )
-    assert [i["id"] for i in done["items"]] == order
-    assert [i["outcome"] for i in done["items"]] == ["completed"] * 3
+    ended = [(i["id"], i["outcome"], i["note"]) for i in done["items"]]
+    assert ended == [(i, "completed", None) for i in order]
     run_ids = [i["run_id"] for i in done["items"]]
     assert len(set(run_ids)) == 3
     # runs happened in queue order: run ids carry the start time; events tell the order

@@ -96,6 +96,7 @@ _TEMPLATES = {
     "operator_abort": lambda v: "Aborted by the operator",
     "software_error": lambda v: f"Software error: {v.get('error', '')}".rstrip(": "),
     "storage_error": lambda v: f"Storage error: {v.get('error', '')}".rstrip(": "),
+    "start_failed": lambda v: f"Start failed: {v.get('error', '')}".rstrip(": "),
     "start": lambda v: "Started",
     "ramp_done": lambda v: "Drive ramp done, running",
     "bath_stable": lambda v: "Bath stable, motion started",

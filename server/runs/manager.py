@@ -300,14 +300,20 @@ class RigService:
         heating = spec.fluid_temperature_c is not None
         self._bath = None
         self._transition(RunState.HEATING if heating else RunState.STARTING, by=by, reason="start")
-        self.recorder.begin(run)
-        trip = Interlocks.arm(spec, self.rig.health(), self.bus_voltage_v)
-        if trip is not None:
-            self._trip(trip)
-            return self.snapshot()
-        self.rig.start()  # streaming, heater on with a setpoint; the coil is not driven
-        if not heating:
-            self.rig.start_motion()
+        try:
+            self.recorder.begin(run)
+            trip = Interlocks.arm(spec, self.rig.health(), self.bus_voltage_v)
+            if trip is not None:
+                self._trip(trip)
+                return self.snapshot()
+            self.rig.start()  # streaming, heater on with a setpoint; the coil is not driven
+            if not heating:
+                self.rig.start_motion()
+        except Exception as exc:  # the run has begun: end it visibly, the coil safe
+            log.exception("start of run %s failed", run.run_id)
+            self.rig.stop()
+            self._end(RunState.FAILED, reason="start_failed", values={"error": repr(exc)})
+            raise
         # the test's and the run's rig times start at the next sample the rig produces
         run.t_test_s = math.nan
         run.t_start_s = math.nan

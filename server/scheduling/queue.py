@@ -277,9 +277,11 @@ class Queue:
         except (Busy, Latched):
             return
         except (StorageError, ValueError, RuntimeError) as exc:
+            log.warning("queue item %s refused: %s", head.id, exc)
             head.move(QueueStatus.DONE)
             head.outcome = "refused"
             head.note = str(exc)
+            head.finished_at = time.time()  # it ended here: it sorts among the finished
             self.store.save(head)
             self.revision += 1
             return

@@ -142,6 +142,7 @@ const REASONS = {
   operator_abort: () => "Aborted by the operator",
   software_error: (v) => `Software error: ${v.error || ""}`.replace(/[: ]+$/, ""),
   storage_error: (v) => `Storage error: ${v.error || ""}`.replace(/[: ]+$/, ""),
+  start_failed: (v) => `Start failed: ${v.error || ""}`.replace(/[: ]+$/, ""),
   start: () => "Started",
   ramp_done: () => "Drive ramp done, running",
   bath_stable: () => "Bath stable, motion started",
