@@ -65,7 +65,7 @@ def new_estimator(nwin: int) -> tuple[np.ndarray, np.ndarray]:
     return np.zeros(ES_SIZE), np.zeros((EB_ROWS, nwin + 2))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def sdft_update(
     cp: np.ndarray, es: np.ndarray, eb: np.ndarray, k: int, x: float, c1: float, s1: float
 ) -> tuple[float, float]:

@@ -5,6 +5,13 @@ the commanded coil voltage in V (before the bus saturation, which the plant appl
 SI: time ``t`` in s, measured position ``x`` in m, the estimator's amplitude ``amp`` and DC
 ``dc`` in m. ``control_sample`` is the one entry point: the kernel, the per-sample Python
 classes and the DSP emulator all go through it.
+
+Every function here (and the estimator's ``sdft_update``) is ``inline="always"``: numba
+inlines it into the caller's IR, so the kernel's loop keeps the control state in registers
+instead of calling through array structs each sample. At ISO 12156-1 conditions the kernel
+went from 170 to 134 ns per sample (kernel alone, 50 Hz / 500 µm / 1.96 N); a cold compile
+of the loop takes 0.6 s longer. The plant's functions are not inlined: they would lose their
+``fastmath`` (inlined code takes the caller's flags) and compile 5 s longer for 4 %.
 """
 
 from __future__ import annotations
@@ -53,18 +60,18 @@ from server.controllers.sdft import sdft_update
 _ramp_fraction = njit(cache=True)(ramp_fraction)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def ramp_factor(cp: np.ndarray, t: float) -> float:
     """Soft-start factor in [0, 1] (``ramp_fraction``) from the test start CP_T0 over CP_RAMP_S."""
     return _ramp_fraction(t - cp[CP_T0], cp[CP_RAMP_S])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _clamp(value: float, lo: float, hi: float) -> float:
     return lo if value < lo else (hi if value > hi else value)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def pi_step(cp: np.ndarray, cs: np.ndarray, t: float, x: float, ref: float) -> float:
     """PI on the position error e = r - x, eq. (13); kp in V/m, ki in V/(m s).
 
@@ -88,7 +95,7 @@ def pi_step(cp: np.ndarray, cs: np.ndarray, t: float, x: float, ref: float) -> f
     return cp[CP_KP] * e + ki * cs[CS_I1]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def pr_step(cp: np.ndarray, cs: np.ndarray, t: float, x: float, ref: float) -> float:
     """PR: kp e + ki R(s) e with R(s) = s / (s^2 + w0^2), eq. (14).
 
@@ -105,7 +112,7 @@ def pr_step(cp: np.ndarray, cs: np.ndarray, t: float, x: float, ref: float) -> f
     return cp[CP_KP] * e + cp[CP_KI] * cs[CS_R1]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def dac_step(
     cp: np.ndarray, cs: np.ndarray, s_ref: float, amp: float, dc: float, a_ref: float
 ) -> float:
@@ -151,7 +158,7 @@ def dac_step(
 PHASE_SYNC = 256
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def drive_phase(cp: np.ndarray, cs: np.ndarray, k: int) -> tuple[float, float]:
     """(cos, sin) of w t at sample index ``k`` (t = k T, w = 2 pi CP_FREQ_HZ), a function of
     ``k`` alone: exact at every multiple of :data:`PHASE_SYNC`, and from there rotated by
@@ -180,7 +187,7 @@ def drive_phase(cp: np.ndarray, cs: np.ndarray, k: int) -> tuple[float, float]:
     return c1, s1
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def control_sample(
     cp: np.ndarray, cs: np.ndarray, es: np.ndarray, eb: np.ndarray, k: int, x: float
 ) -> tuple[float, float, float, float]:
