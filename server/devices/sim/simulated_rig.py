@@ -27,12 +27,14 @@ than :data:`OVERRUN_S` behind the clock counts as an overrun, and the clock is r
 
 from __future__ import annotations
 
+import functools
 import sys
 import threading
 import time
 from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -110,6 +112,10 @@ class SimulatedRig:
         self._ahead: deque[Future[tuple[dict[str, float] | None, SampleBlock | None]]] = deque()
         self._ahead_pool: ThreadPoolExecutor | None = None
         self._potential_pool: ThreadPoolExecutor | None = None
+        #: the bench's step for the next drive block, made while the kernel runs this one
+        self._bench_ahead: _BenchAhead | None = None
+        #: the predicted scar before the block :meth:`_produce` made last
+        self._scar_before: dict[str, float] | None = None
         self._scar_pinned = False
         self._switch_interval_s: float | None = None
         self._motion = MotionState(False)
@@ -261,8 +267,8 @@ class SimulatedRig:
     def wear_scar_um(self) -> dict[str, float] | None:
         """The last test's predicted scar of the ball (µm), None without a fluid."""
         with self._lock:
-            if self._bench is not None:
-                return self._bench.wear_scar_um()
+            if self._started and self._bench is not None:
+                return self._scar_now()
             return self._scar
 
     def poll(self, timeout_s: float) -> SampleBlock | None:
@@ -303,11 +309,17 @@ class SimulatedRig:
     def _produce_ahead(self) -> tuple[dict[str, float] | None, SampleBlock | None]:
         with self._lock:
             sim = self._require()
-            bench = self._bench
-            scar = bench.wear_scar_um() if bench is not None else self._scar
             if not (self._driving and self._centring is None):
-                return scar, None
-            return scar, self._produce(sim, self._due(sim, time.monotonic()))
+                return self._scar_now(), None
+            block = self._produce(sim, self._due(sim, time.monotonic()))
+            return self._scar_before, block
+
+    def _scar_now(self) -> dict[str, float] | None:
+        """The predicted scar as of the samples made so far (a step made ahead for a block
+        not yet run does not count)."""
+        if self._bench_ahead is not None:
+            return self._bench_ahead.result().scar_before
+        return self._bench.wear_scar_um() if self._bench is not None else self._scar
 
     def _drop_ahead(self) -> None:
         """Drop the blocks computed ahead, waiting for the one under way (see the module
@@ -394,9 +406,10 @@ class SimulatedRig:
     def _stop_bench(self) -> None:
         """Heater off and the test's bench dropped (no slow rows while idle)."""
         if self._bench is not None:
-            self._bench.heater_off()
             if not self._scar_pinned:
-                self._scar = self._bench.wear_scar_um()
+                self._scar = self._scar_now()
+            self._bench_ahead = None  # waited for by _scar_now; its block never comes
+            self._bench.heater_off()
         self._scar_pinned = False
         self._bench = None
         if self._sim is not None:
@@ -406,25 +419,42 @@ class SimulatedRig:
         self, sim: Simulation, n: int, *, overlap: bool = False
     ) -> tuple[dict[str, np.ndarray], Callable[[], np.ndarray]]:
         """Slow rows of the next ``n`` samples and a call giving their contact potential; the
-        fluid's contact friction for them goes to the plant (per block). ``overlap``: the
-        potential (random draws over the block, most of the bench's time) is made on a
-        thread of its own while the caller runs the kernel; the call waits for it, and must
-        be made before the next block (the draws stay in the same order)."""
+        fluid's contact friction for them goes to the plant (per block). ``overlap`` (speed
+        max): while the drive runs, the bench's step for the *next* block (slow rows, contact,
+        film, wear, potential) is made on a thread of its own while the caller runs the
+        kernel on this one, with the motion as of the end of the block before this one (one
+        block more of lag than at real time; docs/model.md). A step made ahead for a block
+        that never comes (a stop, a trip) is dropped: the scar stays the one before it."""
         bench = self._bench
         if bench is None:
             nan = np.full(n, np.nan)
+            self._scar_before = self._scar
             return {}, lambda: nan
-        step, samples_open = bench.advance_contact(n * self.rig.control_period_s, self._motion, n)
+        ahead, self._bench_ahead = self._bench_ahead, None
+        if overlap and self._potential_pool is None:
+            self._potential_pool = ThreadPoolExecutor(1, thread_name_prefix="hfrr-sim-film")
+        dt = n * self.rig.control_period_s
+        if ahead is not None and (ahead.first, ahead.n) == (sim.k, n):
+            made = ahead.result
+        else:
+            if ahead is not None:
+                ahead.result()  # never while the drive runs (its blocks are all one size)
+            made = functools.partial(_bench_step, bench, dt, self._motion, n)
+        step = made()
+        self._apply_bench(sim, step)
+        if overlap and self._driving and self._potential_pool is not None:
+            # the next drive block's step, made while the kernel runs this one: with the
+            # motion as of the end of the block before this one (docs/model.md)
+            fut = self._potential_pool.submit(_bench_step, bench, dt, self._motion, n)
+            self._bench_ahead = _BenchAhead(sim.k + n, n, fut)
+        return step.slow, lambda: step.potential
+
+    def _apply_bench(self, sim: Simulation, step: _Step) -> None:
+        """The step's contact friction to the plant for its block; its scar as the one
+        before the block."""
         if step.contact_mu is not None:
             sim.contact_mu_factor = step.contact_mu / self.split.contact_mu_ref
-        if overlap:
-            if self._potential_pool is None:
-                self._potential_pool = ThreadPoolExecutor(1, thread_name_prefix="hfrr-sim-film")
-            return step.slow, self._potential_pool.submit(
-                bench.contact_potential_v, samples_open, n
-            ).result
-        potential = bench.contact_potential_v(samples_open, n)
-        return step.slow, lambda: potential
+        self._scar_before = step.scar_before
 
     def _run(self, sim: Simulation, n: int) -> tuple[Block, bool, dict[str, float]]:
         """The next ``n`` samples (fewer when the centring move ends): the block, whether it is
@@ -508,3 +538,32 @@ def record(config: DriveConfig, duration_s: float) -> dict[str, np.ndarray]:
             n += b.n
     rig.close()
     return {c: np.concatenate([b.columns[c] for b in blocks]) for c in blocks[0].columns}
+
+
+@dataclass(frozen=True, slots=True)
+class _Step:
+    """One bench step for a block: its slow rows, contact friction coefficient (None
+    without a fluid), per-sample contact potential (V) and the scar before it (µm)."""
+
+    slow: dict[str, np.ndarray]
+    contact_mu: float | None
+    potential: np.ndarray
+    scar_before: dict[str, float] | None
+
+
+def _bench_step(bench: TriboBench, dt_s: float, motion: MotionState, n: int) -> _Step:
+    scar = bench.wear_scar_um()
+    step, samples_open = bench.advance_contact(dt_s, motion, n)
+    return _Step(step.slow, step.contact_mu, bench.contact_potential_v(samples_open, n), scar)
+
+
+@dataclass(frozen=True, slots=True)
+class _BenchAhead:
+    """A bench step being made for the block of ``n`` samples from sample ``first``."""
+
+    first: int
+    n: int
+    future: Future[_Step]
+
+    def result(self) -> _Step:
+        return self.future.result()
