@@ -95,6 +95,14 @@ class TuningConditionJson(TypedDict):
     normal_force_n: float
 
 
+#: Table IV as a condition (the tuning runs' spec and each result take it).
+TABLE_IV: TuningConditionJson = {
+    "frequency_hz": TABLE_IV_FREQUENCY_HZ,
+    "amplitude_um": TABLE_IV_AMPLITUDE_UM,
+    "normal_force_n": TABLE_IV_NORMAL_FORCE_N,
+}
+
+
 class TuningJson(TypedDict):
     """JSON form of :class:`TuningResult` (the whole grid included)."""
 
@@ -248,9 +256,7 @@ def _spec(
     return SimulationSpec(
         controller=controller,
         gains=gains,
-        frequency_hz=TABLE_IV_FREQUENCY_HZ,
-        amplitude_um=TABLE_IV_AMPLITUDE_UM,
-        normal_force_n=TABLE_IV_NORMAL_FORCE_N,
+        **TABLE_IV,
         duration_s=duration_s,
         window=window,
     )
@@ -338,9 +344,7 @@ def _select(
     return TuningResult(
         controller=controller.value,
         criterion=criterion,
-        frequency_hz=TABLE_IV_FREQUENCY_HZ,
-        amplitude_um=TABLE_IV_AMPLITUDE_UM,
-        normal_force_n=TABLE_IV_NORMAL_FORCE_N,
+        **TABLE_IV,
         duration_s=duration_s,
         gains=dict(best.gains) if best else default_gains,
         best=best,
