@@ -6,12 +6,14 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from datetime import UTC, datetime
 from typing import Any
 
 import numpy as np
 from fastapi import APIRouter, HTTPException, Request, status
 from fastapi.responses import HTMLResponse, Response
+from fastapi.types import DecoratedCallable
 
 from server.api.deps import RunLogDep, Viewer
 from server.api.routes.results import builtin_recipe, run_standard_status
@@ -149,12 +151,19 @@ def _report_of(request: Request, rec: StorageRecorder, run_id: str) -> ReportDat
     return build_report(rec, row, request.app.state.hfrr.settings.lab_name)
 
 
-@router.get(
-    "/{run_id}/report.pdf",
-    summary="Test report of a run (PDF)",
-    response_class=Response,
-    responses={200: {"content": {"application/pdf": {}}, "description": "PDF"}},
-)
+def _report_route(
+    path: str, what: str, response_class: type[Response], media_type: str, description: str
+) -> Callable[[DecoratedCallable], DecoratedCallable]:
+    """A GET route of the test report as ``what``, declared with its media type in OpenAPI."""
+    return router.get(
+        path,
+        summary=f"Test report of a run ({what})",
+        response_class=response_class,
+        responses={200: {"content": {media_type: {}}, "description": description}},
+    )
+
+
+@_report_route("/{run_id}/report.pdf", "PDF", Response, "application/pdf", "PDF")
 def report_pdf(run_id: str, request: Request, rec: RunLogDep, _: Viewer) -> Response:
     pdf = render_pdf(_report_of(request, rec, run_id))
     return Response(
@@ -164,11 +173,6 @@ def report_pdf(run_id: str, request: Request, rec: RunLogDep, _: Viewer) -> Resp
     )
 
 
-@router.get(
-    "/{run_id}/report",
-    summary="Test report of a run (printable HTML page)",
-    response_class=HTMLResponse,
-    responses={200: {"content": {"text/html": {}}, "description": "HTML page"}},
-)
+@_report_route("/{run_id}/report", "printable HTML page", HTMLResponse, "text/html", "HTML page")
 def report_html(run_id: str, request: Request, rec: RunLogDep, _: Viewer) -> HTMLResponse:
     return HTMLResponse(render_html(_report_of(request, rec, run_id)))
