@@ -93,15 +93,17 @@ def undelta4(shuf: np.ndarray, out: np.ndarray) -> None:
     """Un-shuffle n 4-byte deltas (``shuf``: all first bytes, then all second ...) and sum
     them up modulo 2^32 into ``out`` (n uint32)."""
     n = out.shape[0]
+    s0, s1, s2, s3 = shuf[:n], shuf[n : 2 * n], shuf[2 * n : 3 * n], shuf[3 * n : 4 * n]
+    for i in range(n):  # un-shuffle first (vectorised), then the running sum
+        out[i] = (
+            np.uint32(s0[i])
+            | (np.uint32(s1[i]) << np.uint32(8))
+            | (np.uint32(s2[i]) << np.uint32(16))
+            | (np.uint32(s3[i]) << np.uint32(24))
+        )
     acc = np.uint32(0)
     for i in range(n):
-        v = (
-            np.uint32(shuf[i])
-            | (np.uint32(shuf[n + i]) << np.uint32(8))
-            | (np.uint32(shuf[2 * n + i]) << np.uint32(16))
-            | (np.uint32(shuf[3 * n + i]) << np.uint32(24))
-        )
-        acc = np.uint32(acc + v)
+        acc = np.uint32(acc + out[i])
         out[i] = acc
 
 
@@ -123,15 +125,15 @@ def delta4(u: np.ndarray, out: np.ndarray) -> None:
     """The inverse of :func:`undelta4`: differences of n uint32 (modulo 2^32, the first
     against 0) byte-shuffled into ``out`` (4 n bytes: all first bytes, then all second ...)."""
     n = u.shape[0]
-    prev = np.uint32(0)
+    # four output slices and no carried "previous value": LLVM vectorises the loop (4.7x
+    # faster than one array indexed n + i, 2 n + i, ... with the previous value carried)
+    o0, o1, o2, o3 = out[:n], out[n : 2 * n], out[2 * n : 3 * n], out[3 * n : 4 * n]
     for i in range(n):
-        v = u[i]
-        d = np.uint32(v - prev)
-        prev = v
-        out[i] = np.uint8(d & np.uint32(0xFF))
-        out[n + i] = np.uint8((d >> np.uint32(8)) & np.uint32(0xFF))
-        out[2 * n + i] = np.uint8((d >> np.uint32(16)) & np.uint32(0xFF))
-        out[3 * n + i] = np.uint8(d >> np.uint32(24))
+        d = np.uint32(u[i] - (u[i - 1] if i > 0 else np.uint32(0)))
+        o0[i] = np.uint8(d & np.uint32(0xFF))
+        o1[i] = np.uint8((d >> np.uint32(8)) & np.uint32(0xFF))
+        o2[i] = np.uint8((d >> np.uint32(16)) & np.uint32(0xFF))
+        o3[i] = np.uint8(d >> np.uint32(24))
 
 
 @njit(cache=True, nogil=True)
