@@ -27,7 +27,6 @@ than :data:`OVERRUN_S` behind the clock counts as an overrun, and the clock is r
 
 from __future__ import annotations
 
-import functools
 import sys
 import threading
 import time
@@ -435,12 +434,11 @@ class SimulatedRig:
             self._potential_pool = ThreadPoolExecutor(1, thread_name_prefix="hfrr-sim-film")
         dt = n * self.rig.control_period_s
         if ahead is not None and (ahead.first, ahead.n) == (sim.k, n):
-            made = ahead.result
+            step = ahead.result()
         else:
             if ahead is not None:
                 ahead.result()  # never while the drive runs (its blocks are all one size)
-            made = functools.partial(_bench_step, bench, dt, self._motion, n)
-        step = made()
+            step = _bench_step(bench, dt, self._motion, n)
         self._apply_bench(sim, step)
         if overlap and self._driving and self._potential_pool is not None:
             # the next drive block's step, made while the kernel runs this one: with the
