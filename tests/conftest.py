@@ -237,7 +237,9 @@ def _servers_of(item: pytest.Item) -> list[Server]:
     for value in getattr(item, "funcargs", {}).values():
         if isinstance(value, Server):
             out.append(value)
-        out.extend(getattr(value, "started", []))
+        started = getattr(value, "started", None)  # server_factory's list (another
+        if isinstance(started, list):  # fixture's "started" attribute is left alone)
+            out.extend(s for s in started if isinstance(s, Server))
     return list({id(s): s for s in out}.values())
 
 
