@@ -5,12 +5,15 @@ like a state message."""
 from __future__ import annotations
 
 import json
-from typing import Any
+import threading
+from typing import Any, cast
 
 from websockets.sync.client import connect
 
 from server.hub import Client
 from server.model.messages import MESSAGE, QueueMsg
+from server.scheduling.queue import MemoryStore, Queue
+from server.spec import TestSpec
 from tests.conftest import Server, ws_until
 
 SHORT = {"controller": "dac", "frequency_hz": 50, "amplitude_um": 200, "duration_s": 0.5}
@@ -101,3 +104,42 @@ def test_the_hub_keeps_queue_messages_for_a_slow_client_and_drops_its_pages() ->
     assert [m["n"] for m in kept if m["type"] == "queue"] == [5, 15, 25, 35]
     assert [m["n"] for m in kept if m["type"] == "page"] == [37, 38, 39]
     assert client.dropped_pages == 37
+
+
+class _SlowSnapshotStore(MemoryStore):
+    """Holds the first snapshot (between reading its revision and its items) until a second
+    change has been made, as a REST request and the runner can interleave."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.hold = threading.Event()
+        self.held = threading.Event()
+        self.released = threading.Event()
+
+    def paused(self) -> bool:
+        if self.hold.is_set() and not self.held.is_set():
+            self.held.set()
+            self.released.wait(timeout=2.0)
+        return super().paused()
+
+
+def test_queue_changes_from_two_threads_go_out_in_revision_order() -> None:
+    store = _SlowSnapshotStore()
+    queue = Queue(store, cast(Any, None), auto_confirm=False)
+    sent: list[int] = []
+    queue.on_change = lambda snap: sent.append(snap.revision)
+    spec = TestSpec.model_validate(SHORT)
+
+    store.hold.set()
+    first = threading.Thread(target=queue.add, args=([spec], "a"))
+    first.start()
+    assert store.held.wait(timeout=10)  # the first change's snapshot is under way
+    second = threading.Thread(target=queue.add, args=([spec], "b"))
+    second.start()
+    second.join(timeout=0.5)  # it waits for the first snapshot to go out (or is done)
+    store.released.set()
+    first.join(timeout=10)
+    second.join(timeout=10)
+
+    assert queue.revision == 2
+    assert sent == sorted(set(sent)) and sent[-1] == 2

@@ -121,17 +121,31 @@ class Queue:
         self.revision = 0
         #: called with the new snapshot after every change, outside the queue's lock
         self.on_change: Callable[[QueueSnapshot], None] | None = None
+        #: orders the calls of ``on_change``: snapshots go out in revision order, each once
+        self._notify_lock = threading.Lock()
+        self._notified = 0
         #: the start gate (set by the app once the lab service exists; None: no gate)
         self.gate: StartGate | None = None
 
     def _changed(self) -> None:
-        """Tell ``on_change`` (a failure there is logged; the change itself stands)."""
+        """Tell ``on_change`` (a failure there is logged; the change itself stands).
+
+        Changes come from several threads (REST requests, the runner): the snapshot is taken
+        and handed on under one lock, and one older than a snapshot already handed on is
+        dropped (that newer one holds this change too), so screens never see the queue go
+        back to an older revision.
+        """
         if self.on_change is None:
             return
-        try:
-            self.on_change(self.snapshot(finished=CHANGE_FINISHED))
-        except Exception:
-            log.exception("queue change notification failed")
+        with self._notify_lock:
+            snap = self.snapshot(finished=CHANGE_FINISHED)
+            if snap.revision <= self._notified:
+                return
+            self._notified = snap.revision
+            try:
+                self.on_change(snap)
+            except Exception:
+                log.exception("queue change notification failed")
 
     # -- operations ---------------------------------------------------------------------
     def listing(self) -> list[QueueItem]:
