@@ -13,6 +13,7 @@ from server.devices.sim.contact import (
     STANDARD_LOAD_N,
     ContactModel,
     ContactParams,
+    _relax,
     film_share,
     sliding_distance_m,
 )
@@ -204,3 +205,17 @@ def test_film_states_at_samples_match_a_binary_search_per_sample() -> None:
         got = np.zeros(n, dtype=bool)
         states_at_samples(edges, states, duration, got)
         assert np.array_equal(got, want), trial
+
+
+@pytest.mark.parametrize("a", [0.5, 0.99, 0.99999])
+def test_relaxation_equals_its_recursion_over_long_runs(a: float) -> None:
+    """The first-order lag in closed form, run by run (a^-n kept below e^30), equals
+    y_j = a y_(j-1) + (1 - a) x_j step by step."""
+    x = np.random.default_rng(7).normal(size=20_000)
+    y, want = 0.3, np.empty(x.size)
+    for j, xj in enumerate(x.tolist()):
+        y = a * y + (1.0 - a) * xj
+        want[j] = y
+    got = _relax(x, 0.3, a)
+    assert got.shape == want.shape
+    assert np.max(np.abs(got - want)) < 1e-12

@@ -75,3 +75,13 @@ def test_light_modules_do_not_load_numba(module: str) -> None:
         [sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT
     )
     assert out.stdout.strip() == "False", out.stderr
+
+
+def test_the_server_starts_without_the_pdf_library_or_scipy_signal() -> None:
+    """fpdf (0.3 s) loads with the first PDF and scipy.signal (0.9 s) not at all: the app's
+    import is most of a server's start."""
+    code = "import sys, server.app; print(sorted({'fpdf', 'scipy.signal'} & set(sys.modules)))"
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT
+    )
+    assert out.stdout.strip() == "[]", out.stderr

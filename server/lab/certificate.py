@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import time
+from typing import TYPE_CHECKING
 
 from server import __version__
 from server.lab.calibration import CalibrationRecord
 from server.lab.verification import ControlChart
-from server.reports.pdfkit import Cell, PdfDocument
+
+if TYPE_CHECKING:  # fpdf is imported on the first certificate (0.3 s of the server's start)
+    from server.reports.pdfkit import Cell
 
 
 def _when(t: float) -> str:
@@ -20,6 +23,8 @@ def _day(t: float) -> str:
 
 def calibration_certificate(rec: CalibrationRecord) -> bytes:
     """One calibration's certificate."""
+    from server.reports.pdfkit import Cell, PdfDocument
+
     doc = PdfDocument(
         f"Calibration certificate: {rec.kind}",
         f"rig {rec.rig_id}",
@@ -66,6 +71,8 @@ def calibration_certificate(rec: CalibrationRecord) -> bytes:
 
 def verification_record(chart: ControlChart) -> bytes:
     """A rig's verification history with the control-chart flags."""
+    from server.reports.pdfkit import Cell, PdfDocument
+
     doc = PdfDocument(
         "Verification record (reference fluids)",
         f"rig {chart.rig_id}",

@@ -5,6 +5,8 @@ and a conformance report into its pieces), then :func:`render_pdf` -> bytes or
 :func:`render_html` -> str. No I/O, no database, no network.
 """
 
+from typing import TYPE_CHECKING
+
 from server.reports.adapt import conditions_from_conformance, result_from_record
 from server.reports.data import (
     ConditionRow,
@@ -15,7 +17,9 @@ from server.reports.data import (
     Series,
 )
 from server.reports.html import render_html
-from server.reports.pdf import render_pdf
+
+if TYPE_CHECKING:
+    from server.reports.pdf import render_pdf
 
 __all__ = [
     "ConditionRow",
@@ -29,3 +33,13 @@ __all__ = [
     "render_pdf",
     "result_from_record",
 ]
+
+
+def __getattr__(name: str) -> object:
+    """``render_pdf`` on first use: fpdf takes 0.3 s to import, which the server's start
+    need not wait for."""
+    if name == "render_pdf":
+        from server.reports.pdf import render_pdf
+
+        return render_pdf
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -25,7 +25,6 @@ from server.reports import (
     Series,
     conditions_from_conformance,
     render_html,
-    render_pdf,
     result_from_record,
 )
 from server.reports.digest import raw_digest
@@ -165,6 +164,8 @@ def _report_route(
 
 @_report_route("/{run_id}/report.pdf", "PDF", Response, "application/pdf", "PDF")
 def report_pdf(run_id: str, request: Request, rec: RunLogDep, _: Viewer) -> Response:
+    from server.reports.pdf import render_pdf  # fpdf on the first PDF, not at the start
+
     pdf = render_pdf(_report_of(request, rec, run_id))
     return Response(
         pdf,

@@ -23,7 +23,6 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
-from scipy.signal import lfilter
 
 from server.devices.sim.film import TelegraphFilm
 from server.devices.sim.wear import HV_TO_PA, Hertz, contact_radius, hertz, scar_diameter
@@ -261,13 +260,27 @@ class ContactModel:
 
 def _relax(target: NDArray[np.float64], start: float, a: float) -> NDArray[np.float64]:
     """y_j = a y_(j-1) + (1 - a) target_j from y_(-1) = ``start`` (first-order lag, exact for
-    a target held over each window). Closed form a^(j+1) (start + (1 - a) sum_i a^-(i+1) x_i)
-    while a^-n stays small, else scipy's lfilter."""
+    a target held over each window), 0 < a < 1. Closed form a^(j+1) (start + (1 - a)
+    sum_i a^-(i+1) x_i) over runs of samples short enough that a^-n stays below e^30, each
+    run starting from the last value of the one before."""
     n = target.size
-    if n * -math.log(a) > 30.0:
-        y, _ = lfilter([1.0 - a], [1.0, -a], target, zi=[a * start])
-        return np.asarray(y)
-    powers = a ** np.arange(1, n + 1, dtype=np.float64)
+    run = max(1, int(_RELAX_SPAN / -math.log(a)))
+    if n <= run:
+        return _relax_closed(target, start, a)
+    out = np.empty(n)
+    for i in range(0, n, run):
+        out[i : i + run] = _relax_closed(target[i : i + run], start, a)
+        start = float(out[min(i + run, n) - 1])
+    return out
+
+
+#: The closed form of :func:`_relax` spans at most a^-n = e^_RELAX_SPAN (float64 keeps
+#: ~16 digits: the sum's rounding stays ~1e-16 of the values after the multiply back).
+_RELAX_SPAN = 30.0
+
+
+def _relax_closed(target: NDArray[np.float64], start: float, a: float) -> NDArray[np.float64]:
+    powers = a ** np.arange(1, target.size + 1, dtype=np.float64)
     return np.asarray(powers * (start + (1.0 - a) * np.cumsum(target / powers)))
 
 
