@@ -243,6 +243,27 @@ def _servers_of(item: pytest.Item) -> list[Server]:
     return list({id(s): s for s in out}.values())
 
 
+#: The slowest test files (s each on this 2-core machine, `scripts/test --durations=0`),
+#: collected first: with ``--dist loadfile`` the workers take files in collection order, so
+#: a long file started last would leave the other worker idle until it ends.
+SLOW_FILES = (
+    "test_serial_dsp.py",  # 88
+    "test_ui_queue.py",  # 66
+    "test_ui.py",  # 61
+    "test_iso_emulator.py",  # 55
+    "test_ui_words.py",  # 54
+    "test_ui_iso_operator.py",  # 53
+    "test_fuzz_api.py",  # 51
+    "test_hardening.py",  # 45
+)
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """The :data:`SLOW_FILES` first, in that order; every other file keeps its place."""
+    rank = {name: n for n, name in enumerate(SLOW_FILES)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
+
+
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) -> Iterator[None]:
     """A failed test's report shows the end of each of its servers' logs (access lines
