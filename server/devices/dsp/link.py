@@ -582,6 +582,7 @@ class DspLink:
             and now - self._last_stop_sent > 0.2
         ):
             # the DSP drives but no host run is active (after a reconnect, say): stop it
+            log.warning("the DSP reports %s without a host run; sending STOP", msg.state.name)
             self._last_stop_sent = now
             self._c["dsp_stops_forced"] += 1
             threading.Thread(

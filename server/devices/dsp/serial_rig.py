@@ -231,6 +231,7 @@ class SerialDspRig(DspLink):
                 # no link: the DSP's watchdog stops the coil (it gets no heartbeats either)
                 self._end_streaming()
                 return
+        log.info("sending STOP to the DSP")
         try:
             self._command(P.Stop(), on_ack=self._stop_acked)
         except RigError as exc:
