@@ -260,11 +260,11 @@ class ContactModel:
 
 def _relax(target: NDArray[np.float64], start: float, a: float) -> NDArray[np.float64]:
     """y_j = a y_(j-1) + (1 - a) target_j from y_(-1) = ``start`` (first-order lag, exact for
-    a target held over each window), 0 < a < 1. Closed form a^(j+1) (start + (1 - a)
+    a target held over each window), 0 < a <= 1. Closed form a^(j+1) (start + (1 - a)
     sum_i a^-(i+1) x_i) over runs of samples short enough that a^-n stays below e^30, each
     run starting from the last value of the one before."""
     n = target.size
-    run = max(1, int(_RELAX_SPAN / -math.log(a)))
+    run = n if a >= 1.0 else max(1, int(_RELAX_SPAN / -math.log(a)))
     if n <= run:
         return _relax_closed(target, start, a)
     out = np.empty(n)
