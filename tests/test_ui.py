@@ -251,6 +251,7 @@ def test_operator_runs_a_dac_test_sees_the_target_and_stops_with_escape(
     d.wait("() => document.querySelectorAll('#plot-scope .scatterlayer .trace').length === 3")
     d.wait("() => document.querySelectorAll('#plot-trends .scatterlayer .trace').length === 8")
     d.wait("() => window.__redraws > 10")
+    assert d.js("() => window.__dashboard.plots.fast") is False  # speed 5: 20 frames/s
     d.wait("() => document.getElementById('elapsed').textContent !== '—'")
     run = rig_state(srv)["run"]
     assert run["spec"]["sample_label"] == "ui-e2e" and run["spec"]["duration_s"] == 600

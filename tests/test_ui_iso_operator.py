@@ -173,6 +173,8 @@ def test_named_operator_runs_iso_12156_1_at_1366x768_and_gets_the_report(
         d.wait("() => document.getElementById('hdr-phase').textContent !== '—'")
         steps.check("heating / running")
         d.wait_state("running", timeout_s=120)
+        # rig time runs hundreds of times faster than the clock: the plots draw 5 frames/s
+        d.wait("() => window.__dashboard.plots.fast === true")
         d.wait("() => /^\\d/.test(document.getElementById('hdr-remaining').textContent)")
         steps.check("running")
 

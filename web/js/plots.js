@@ -10,7 +10,8 @@
 //   DISPLAY_POINTS per trace) and calls Plotly.react on ONE figure per frame: the scope
 //   normally, the trend figure at most every TREND_MS (its 30 s window moves by under 2 px in
 //   50 ms, and one Plotly.react costs 15-40 ms in a software-rendered browser: two in one
-//   frame would make a long task).
+//   frame would make a long task). While rig time runs over FAST_SPEED x faster than the
+//   wall clock (a simulated run at --speed max), 5 frames/s and trends every 500 ms.
 // * Axis ranges are rounded to "nice" steps, so between frames they rarely change; while they
 //   stay, a frame only swaps the traces' data with Plotly.animate (redraw: false: the axes are
 //   not rebuilt, half the cost of Plotly.react); a new range goes through Plotly.react.
@@ -35,6 +36,12 @@ const OVERVIEW_CAP = 2048;
 const DISPLAY_POINTS = 600;
 const LOOP_CYCLES = 5;
 const TREND_MS = 250;
+// While rig time runs more than FAST_SPEED times faster than the wall clock (a simulated rig
+// at --speed max), the waveform changes faster than the eye follows: frames every
+// FAST_FRAME_MS and trends every FAST_TREND_MS leave the CPU to the simulation.
+const FAST_SPEED = 20;
+const FAST_FRAME_MS = 200;
+const FAST_TREND_MS = 500;
 export const BAND = 0.01; // ±1 % amplitude tolerance band
 
 const SLOW_CAP = 8192;
@@ -292,6 +299,8 @@ export class LivePlots {
     this.pending = false;
     this.lastFrame = 0;
     this.lastTrends = 0;
+    this.fast = false; // rig time runs faster than FAST_SPEED x the wall clock
+    this.pace = null; // {t: rig time s, at: performance.now() ms} a second or more ago
     this.revision = 0;
     this.frames = 0;
     this.rateSince = performance.now();
@@ -360,9 +369,23 @@ export class LivePlots {
     if (this.samples.length && cols.t_s[0] < this.samples.last("t_s")) this.samples.clear();
     this.samples.pushColumns(cols, n);
     this.dirty.samples = true;
+    this.notePace(cols.t_s[n - 1]);
     if (typeof page.t_motion_s === "number") this.tMotion = page.t_motion_s;
     this.onSlow(page.slow);
     this.schedule();
+  }
+
+  /** Rig time against the wall clock over the last second or more: sets ``fast``. */
+  notePace(t) {
+    const now = performance.now();
+    const p = this.pace;
+    if (p === null || t < p.t) {
+      this.pace = { t, at: now };
+      return;
+    }
+    if (now - p.at < 1000) return;
+    this.fast = ((t - p.t) * 1000) / (now - p.at) > FAST_SPEED;
+    this.pace = { t, at: now };
   }
 
   /** Slow rows of a page (columnar, rig time); ignored when absent. */
@@ -417,8 +440,8 @@ export class LivePlots {
     const t0 = performance.now();
     // a frame is due once MIN_FRAME_MS have passed (less a few ms, so that on a 60 Hz display
     // every third vsync qualifies: 20 frames/s, not 15)
-    const due = t0 - this.lastFrame >= MIN_FRAME_MS - 5;
-    const slowTurn = due && t0 - this.lastTrends >= TREND_MS;
+    const due = t0 - this.lastFrame >= (this.fast ? FAST_FRAME_MS : MIN_FRAME_MS) - 5;
+    const slowTurn = due && t0 - this.lastTrends >= (this.fast ? FAST_TREND_MS : TREND_MS);
     const bathDue = slowTurn && this.dirty.slow && this.figs.bath && (this.bathTurn || !this.dirty.cycles);
     const trendsDue = slowTurn && this.dirty.cycles && !bathDue;
     if (bathDue) {
