@@ -664,7 +664,9 @@ def test_host_killed_mid_run_the_dsp_stops_driving(
     silent_ms = float(re.search(r"silent_ms=([\d.]+)", line).group(1))  # type: ignore[union-attr]
     print(f"host killed: DSP stopped {(at - t_kill) * 1000:.0f} ms later: {line}")
     assert line.endswith("driving=False")
-    assert 500 < silent_ms < 600  # the watchdog's 500 ms plus the emulator's loop latency
+    # the watchdog's 500 ms plus the emulator's loop latency (printed to 0.1 ms: 500.0 is
+    # a trip just past the timeout)
+    assert 500 <= silent_ms < 600
     assert at - t_kill < 1.5
     assert emu.proc.poll() is None  # the DSP is still up, waiting for a host
 
