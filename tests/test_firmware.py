@@ -648,6 +648,9 @@ def test_host_killed_mid_run_the_firmware_watchdog_switches_the_coil_off(
     assert off.endswith("driving=False")
     assert firmware.proc.poll() is None
     wait_for(lambda: "TRIP heartbeat_lost" in firmware.text(), timeout=2.0)
+    # the compiled code was loaded before the run, not while the DSP streamed (runs/warmup.py)
+    text = srv.log()
+    assert text.index("compiled code loaded") < text.index("state idle -> starting")
 
 
 def test_bus_overvoltage_trips_the_run_at_once(build: Path) -> None:

@@ -669,6 +669,9 @@ def test_host_killed_mid_run_the_dsp_stops_driving(
     assert 500 <= silent_ms < 600
     assert at - t_kill < 1.5
     assert emu.proc.poll() is None  # the DSP is still up, waiting for a host
+    # the compiled code was loaded before the run, not while the DSP streamed (runs/warmup.py)
+    text = srv.log()
+    assert text.index("compiled code loaded") < text.index("state idle -> starting")
 
 
 def test_emulator_records_rejected_frames_for_their_nack() -> None:

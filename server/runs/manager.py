@@ -47,6 +47,7 @@ from server.runs.cycles import CycleAnalyzer
 from server.runs.interlocks import Interlocks, Trip, link_timeout
 from server.runs.pages import contact_column, latest_slow, page_slow, strided
 from server.runs.state import StateMachine, Transition
+from server.runs.warmup import warm_up
 from server.spec import Checklist, TestSpec
 
 log = logging.getLogger("hfrr.worker")
@@ -291,6 +292,7 @@ class RigService:
             raise Latched(f"trip latched ({reason}); acknowledge it first")
         spec = self._simulated_checklist(spec)
         self.recorder.check_start(spec)  # may raise StorageError: nothing started
+        warm_up(spec, self.bus_voltage_v)  # the first run's: not while the rig streams
         # the sim-only options travel in config.simulation; a real rig ignores them
         self.rig.configure(spec.drive_config(self.bus_voltage_v))  # RigError: nothing started
         run = RunRecord(run_id=new_run_id(self.rig_id), spec=spec, started_at=time.time(), by=by)

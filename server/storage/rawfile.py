@@ -211,6 +211,49 @@ def _from_counts(c: RawColumn, counts: np.ndarray) -> np.ndarray:
     return out
 
 
+def _encode_column(c: RawColumn, a: Any, n: int) -> tuple[int, np.ndarray]:
+    """Column ``c``'s ``n`` values as a v2 chunk stores them: (flag, array)."""
+    x = np.asarray(a)
+    if x.shape != (n,):
+        raise ValueError(f"column {c.name}: shape {x.shape}, expected ({n},)")
+    if c.quantum > 0:
+        from server.storage.compiled import to_counts, to_exact_counts  # numba: when used
+
+        x64 = np.ascontiguousarray(x, dtype=np.float64)
+        counts = np.empty(n, dtype=np.int32)
+        if c.name in EXACT_QUANTA:
+            on_grid = to_exact_counts(x64, c.quantum, counts)
+        else:
+            on_grid = to_counts(x64, c.quantum, _GRID_TOL, NAN_COUNT, counts)
+        if not on_grid:
+            return _AS_FLOAT64, x64
+        return _AS_SPECIFIED, counts
+    return _AS_SPECIFIED, np.ascontiguousarray(x, dtype=c.dtype)
+
+
+def warm_up() -> None:
+    """Encode and decode a small v2 chunk in memory, so that numba loads the compiled
+    encoders and decoders now (its first call of the process costs about a second with the
+    GIL held: :mod:`server.runs.warmup`). The same column kinds and argument types as a
+    run's: a sample clock, an encoder position (on and off its grid), a float32 channel and
+    a float64 one."""
+    n = 4
+    t = np.arange(n) * CONTROL_PERIOD_S
+    cases = [
+        (sample_column("t_s"), t),
+        (sample_column("position_m"), np.arange(n) * QUANTA["position_m"]),
+        (sample_column("position_m"), np.full(n, 0.3 * QUANTA["position_m"])),
+        (sample_column("voltage_v"), np.zeros(n)),
+        (RawColumn("t_s", "<f8", "s"), t),
+    ]
+    encoded = [_encode_column(c, a, n) for c, a in cases]
+    blob = memoryview(_payload(encoded, n).tobytes())
+    pos = len(encoded)
+    for _, a in encoded:
+        _unpack(blob[pos:], n, a.dtype)
+        pos += a.itemsize * n
+
+
 class RawWriter:
     """Appends chunks to a new raw file. Not thread-safe: one writer thread owns it.
 
@@ -266,24 +309,6 @@ class RawWriter:
                 rest = rest[n:]
         self.size += total
 
-    def _column(self, c: RawColumn, a: Any, n: int) -> tuple[int, np.ndarray]:
-        x = np.asarray(a)
-        if x.shape != (n,):
-            raise ValueError(f"column {c.name}: shape {x.shape}, expected ({n},)")
-        if c.quantum > 0:
-            from server.storage.compiled import to_counts, to_exact_counts  # numba: when used
-
-            x64 = np.ascontiguousarray(x, dtype=np.float64)
-            counts = np.empty(n, dtype=np.int32)
-            if c.name in EXACT_QUANTA:
-                on_grid = to_exact_counts(x64, c.quantum, counts)
-            else:
-                on_grid = to_counts(x64, c.quantum, _GRID_TOL, NAN_COUNT, counts)
-            if not on_grid:
-                return _AS_FLOAT64, x64
-            return _AS_SPECIFIED, counts
-        return _AS_SPECIFIED, np.ascontiguousarray(x, dtype=c.dtype)
-
     def append(self, first_index: int, arrays: Mapping[str, np.ndarray]) -> int:
         """Append one chunk (every column, same length); returns the bytes written."""
         n = int(np.asarray(arrays[self.columns[0].name]).shape[0])
@@ -291,7 +316,7 @@ class RawWriter:
             return 0
         if n > MAX_CHUNK_ROWS:
             raise ValueError(f"chunk of {n} rows exceeds {MAX_CHUNK_ROWS}")
-        encoded = [self._column(c, arrays[c.name], n) for c in self.columns]
+        encoded = [_encode_column(c, arrays[c.name], n) for c in self.columns]
         t = np.asarray(arrays["t_s"]) if "t_s" in arrays else np.zeros(1)
         t_first, t_last = float(t[0]), float(t[-1])
         if self.version == 1:

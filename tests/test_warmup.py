@@ -1,0 +1,95 @@
+"""The run path's compiled code is loaded before the first run drives the rig.
+
+In a fresh interpreter (numba's state is per process): before :func:`warm_up` none of the
+run path's compiled functions is loaded; after it each one is; a run's real blocks (a
+simulated rig's, through the cycle analyzer, the interlocks and a raw file written and read
+back) then load nothing more, so the warm-up used the argument types a run uses. The order in
+a real server (warm-up logged before the first run starts) is checked in
+``test_serial_dsp.py`` and ``test_firmware.py``.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+SCRIPT = r"""
+import json, sys, tempfile
+from pathlib import Path
+from server.runs import cycle_kernel as ck, interlock_kernel as ik
+from server.storage import compiled as sc
+fns = {
+    "analyse": ck.analyse, "append": ck.append, "scan": ik.scan,
+    "to_counts": sc.to_counts, "to_exact_counts": sc.to_exact_counts,
+    "delta4": sc.delta4, "delta8": sc.delta8, "undelta4": sc.undelta4, "undelta8": sc.undelta8,
+}
+def loaded():
+    return {k: len(f.signatures) for k, f in fns.items()}
+
+from server.runs.warmup import warm_up
+from server.spec import TestSpec
+spec = TestSpec()
+before = loaded()
+took = warm_up(spec, 42.0)
+after = loaded()
+again = warm_up(spec, 42.0)
+
+from server.devices.sim.simulated_rig import SimulatedRig
+from server.runs.cycles import CycleAnalyzer
+from server.runs.interlocks import Interlocks
+from server.storage.rawfile import RawReader, RawWriter
+from server.storage.runfile import slow_columns, stored_columns
+rig = SimulatedRig(speed=None)
+rig.connect()
+rig.configure(spec.model_copy(update={"fluid": "reference-high"}).drive_config(42.0))
+rig.start()
+rig.start_motion()
+blocks = []
+while sum(b.n for b in blocks) < 20_000:
+    b = rig.poll(1.0)
+    if b is not None and b.n:
+        blocks.append(b)
+rig.close()
+t0 = float(blocks[0].columns["t_s"][0])
+cycles = CycleAnalyzer(spec.frequency_hz, 1e-4, t0)
+locks = Interlocks(spec, bus_voltage_v=42.0, t_start_s=t0)
+rows = 0
+d = Path(tempfile.mkdtemp())
+raw = RawWriter(d / "run.hfrr", stored_columns(blocks[0]))
+slow = RawWriter(d / "run.slow.hfrr", slow_columns())
+for b in blocks:
+    rows += len(cycles.feed(b))
+    assert locks.check(b) is None
+    raw.append(b.first_index, {**b.columns, **b.extra})
+    if b.n_slow:
+        slow.append(b.first_index, b.slow)
+raw.close()
+slow.close()
+with RawReader(d / "run.hfrr") as r:
+    n = sum(len(r.read(c)["t_s"]) for c in r.chunks())
+with RawReader(d / "run.slow.hfrr") as r:
+    n_slow = sum(len(r.read(c)["t_s"]) for c in r.chunks())
+print(json.dumps({
+    "before": before, "after": after, "run": loaded(), "took": took, "again": again,
+    "cycles": rows, "samples": n, "slow": n_slow,
+}))
+"""
+
+
+def test_warm_up_loads_every_compiled_function_of_a_run_with_a_runs_types() -> None:
+    out = subprocess.run(
+        [sys.executable, "-c", SCRIPT], cwd=ROOT, capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stderr
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    print(got)
+    assert all(n == 0 for n in got["before"].values()), got["before"]
+    assert all(n >= 1 for n in got["after"].values()), got["after"]
+    assert got["took"] > 0 and got["again"] is None
+    # the run's blocks really went through every part, and needed nothing new compiled
+    assert got["cycles"] >= 90 and got["samples"] >= 20_000 and got["slow"] >= 15
+    assert got["run"] == got["after"]
