@@ -11,11 +11,21 @@ a real server (warm-up logged before the first run starts) is checked in
 from __future__ import annotations
 
 import json
+import os
+import re
+import shutil
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
+from conftest import Server, wait_for
+
+from server.spec import InterlockLimits  # importing server sets NUMBA_CACHE_DIR
+
 ROOT = Path(__file__).resolve().parent.parent
+#: the warm-up's log line: "run path's compiled code loaded in 0.61 s (before the rig is connected)"
+TOOK = re.compile(r"compiled code loaded in ([0-9.]+) s")
 
 SCRIPT = r"""
 import json, sys, tempfile
@@ -93,3 +103,41 @@ def test_warm_up_loads_every_compiled_function_of_a_run_with_a_runs_types() -> N
     # the run's blocks really went through every part, and needed nothing new compiled
     assert got["cycles"] >= 90 and got["samples"] >= 20_000 and got["slow"] >= 15
     assert got["run"] == got["after"]
+
+
+def test_a_warm_up_longer_than_the_link_timeout_does_not_trip_the_first_run(
+    server_factory: Callable[..., Server], tmp_path: Path
+) -> None:
+    """A fresh install compiles the run path (seconds on a loaded machine): done at the
+    first START, that kept the worker from polling, the START timed out (504) and the
+    simulated rig looked like a stale link (``link_lost`` at arming; a CI dry run). The
+    server's numba cache is this machine's without the cycle analyzer's and the interlocks'
+    kernels (runs/), so its warm-up really compiles them; the rest starts as fast as ever."""
+    src = Path(os.environ["NUMBA_CACHE_DIR"])
+    cache = tmp_path / "numba"
+    shutil.copytree(
+        src,
+        cache,
+        ignore=lambda d, names: [n for n in names if n.startswith("runs_")],
+    )
+    srv = server_factory("--speed", "5", env={"NUMBA_CACHE_DIR": str(cache)})
+    spec = {"controller": "dac", "frequency_hz": 50, "amplitude_um": 200, "duration_s": 1.0}
+    with srv.op() as c:
+        r = c.post("/api/rig/start", json=spec)
+        assert r.status_code == 200, r.text
+        run_id = r.json()["run"]["run_id"]
+        state = wait_for(
+            lambda: (
+                (s := c.get("/api/rig").json()["state"])["state"]
+                in ("completed", "tripped", "failed")
+                and s
+            ),
+            timeout=120,
+        )
+        run = c.get(f"/api/runs/{run_id}").json()
+    took = [float(m) for m in TOOK.findall(srv.log())]
+    assert len(took) == 1
+    timeout_s = InterlockLimits().link_timeout_s
+    assert took[0] > timeout_s, f"the warm-up took {took[0]} s: nothing was tested"
+    assert state["state"] == "completed", state
+    assert run["outcome"] == "completed" and run["reason"] == "duration_reached", run

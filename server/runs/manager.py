@@ -158,6 +158,10 @@ class RigService:
 
     # -- lifecycle ----------------------------------------------------------------------
     def start_worker(self) -> None:
+        """Load the run path's compiled code (:mod:`server.runs.warmup`), connect the rig and
+        start the worker thread. Before the rig is connected nothing streams and nobody
+        waits: the server answers requests only after this."""
+        warm_up(TestSpec(), self.bus_voltage_v)
         self.rig_info = self.rig.connect()
         self.link_ok = True
         self._thread = threading.Thread(target=self._loop, name="hfrr-rig-worker", daemon=True)
@@ -292,7 +296,6 @@ class RigService:
             raise Latched(f"trip latched ({reason}); acknowledge it first")
         spec = self._simulated_checklist(spec)
         self.recorder.check_start(spec)  # may raise StorageError: nothing started
-        warm_up(spec, self.bus_voltage_v)  # the first run's: not while the rig streams
         # the sim-only options travel in config.simulation; a real rig ignores them
         self.rig.configure(spec.drive_config(self.bus_voltage_v))  # RigError: nothing started
         run = RunRecord(run_id=new_run_id(self.rig_id), spec=spec, started_at=time.time(), by=by)

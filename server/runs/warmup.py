@@ -7,7 +7,11 @@ second fell on the rig worker (the cycle analyzer's and the interlocks' kernels)
 recorder (the raw file's encoders) while the DSP was streaming: the link's reader thread got
 no GIL, the DSP's 155 ms page buffer overflowed, and the run tripped ``link_errors`` on a
 loaded machine (seen in CI, docs/dsp-protocol.md 15.1). :func:`warm_up` runs that code once
-on a synthetic block, before the rig is started, so the run never waits for it.
+on a synthetic block when the rig worker starts, before the rig is connected and before the
+server answers requests (:meth:`RigService.start_worker`): on a fresh install it compiles
+for seconds, and done at the first START instead it kept the worker from polling the rig
+(the simulated rig's last sample then looked older than ``link_timeout_s``: ``link_lost``
+at arming) and from answering the START in time (HTTP 504).
 """
 
 from __future__ import annotations
@@ -70,5 +74,5 @@ def warm_up(spec: TestSpec, bus_voltage_v: float) -> float | None:
         rawfile.warm_up()
         _done = True
         took = time.perf_counter() - t0
-    log.info("run path's compiled code loaded in %.2f s (before the first run)", took)
+    log.info("run path's compiled code loaded in %.2f s (before the rig is connected)", took)
     return took
