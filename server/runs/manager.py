@@ -17,7 +17,6 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
@@ -43,6 +42,7 @@ from server.model.rig import RigSnapshot
 from server.model.states import ACTIVE, IllegalTransition, RunState
 from server.model.values import Values
 from server.runs.bath import BathMonitor
+from server.runs.commands import Command
 from server.runs.cycles import CycleAnalyzer
 from server.runs.interlocks import Interlocks, Trip, link_timeout
 from server.runs.pages import contact_column, latest_slow, page_slow, strided
@@ -104,13 +104,6 @@ class NullRecorder:
         return None
 
 
-@dataclass
-class _Command:
-    name: str
-    args: dict[str, object]
-    future: concurrent.futures.Future[RigSnapshot]
-
-
 class RigService:
     """Owns a :class:`Rig`; see the module docstring."""
 
@@ -141,7 +134,7 @@ class RigService:
         self.rig_info: RigInfo | None = None
         self.link_ok = False
         self.worker_error: str | None = None
-        self._commands: queue.Queue[_Command] = queue.Queue()
+        self._commands: queue.Queue[Command] = queue.Queue()
         self._quit = threading.Event()
         self._thread: threading.Thread | None = None
         self._interlocks: Interlocks | None = None
@@ -201,7 +194,7 @@ class RigService:
             else:
                 fut.set_exception(RigError(f"control worker is not running: {self.worker_error}"))
             return fut
-        self._commands.put(_Command(name, args, fut))
+        self._commands.put(Command(name, args, fut))
         return fut
 
     def audit(self, action: Action, by: str, **fields: Any) -> ControlAction:
@@ -269,9 +262,9 @@ class RigService:
                 if self.run is not None and self.machine.state in ACTIVE:
                     self._end(RunState.FAILED, reason="software_error", values={"error": repr(exc)})
             for cmd in self._pending_commands():
-                cmd.future.set_exception(RigError("control worker failed"))
+                cmd.fail(RigError("control worker failed"))
 
-    def _pending_commands(self) -> list[_Command]:
+    def _pending_commands(self) -> list[Command]:
         out = []
         while True:
             try:
@@ -281,11 +274,13 @@ class RigService:
 
     def _drain_commands(self) -> None:
         for cmd in self._pending_commands():
+            if not cmd.take():
+                continue
             try:
                 handler = getattr(self, f"_cmd_{cmd.name}")
-                cmd.future.set_result(handler(**cmd.args))
+                cmd.answer(handler(**cmd.args))
             except Exception as exc:
-                cmd.future.set_exception(exc)
+                cmd.fail(exc)
 
     def _cmd_start(self, spec: TestSpec, by: str) -> RigSnapshot:
         state = self.machine.state

@@ -35,6 +35,7 @@ from pydantic import TypeAdapter
 from server.config import Settings
 from server.devices.sim.simulated_rig import SimulatedRig
 from server.model.states import ACTIVE
+from server.runs.commands import wait_answer
 from server.runs.manager import RigService
 from server.scheduling.plan import QueueRequest, expand
 from server.spec import TestSpec
@@ -191,7 +192,7 @@ def _run_one(
     from server.storage.export import describe_run, iter_cycles_csv, iter_samples_csv
 
     t0 = time.monotonic()
-    service.command("start", spec=spec, by="hfrr batch").result(30)
+    wait_answer(service.command("start", spec=spec, by="hfrr batch"), 30.0)
     assert service.run is not None
     run = service.run
     while service.machine.state in ACTIVE:
@@ -200,7 +201,7 @@ def _run_one(
     report(run.elapsed_s, True)
     wall = time.monotonic() - t0
     if service.machine.state.value == "tripped":
-        service.command("acknowledge", by="hfrr batch").result(30)
+        wait_answer(service.command("acknowledge", by="hfrr batch"), 30.0)
     recorder.flush()
     row = _wait_row(recorder, run.run_id)
     files = []

@@ -19,7 +19,7 @@ import time
 from collections.abc import Callable
 from typing import Protocol
 
-from server.model.errors import Busy, Latched, StorageError
+from server.model.errors import Busy, Latched, StorageError, Unanswered
 from server.model.queue import (
     OPEN,
     WAITING,
@@ -29,6 +29,7 @@ from server.model.queue import (
     QueueStatus,
 )
 from server.model.states import ACTIVE, RunState
+from server.runs.commands import wait_answer
 from server.runs.manager import RigService
 from server.spec import TestSpec
 
@@ -287,8 +288,11 @@ class Queue:
         by = f"queue:{head.id}"
         try:  # the gate's StartRefused is a RuntimeError: the item ends refused
             warnings = self.gate.check_start(head.spec) if self.gate else []
-            snap = svc.command("start", spec=head.spec, by=by).result(10)
+            snap = wait_answer(svc.command("start", spec=head.spec, by=by), 10.0)
         except (Busy, Latched):
+            return
+        except Unanswered as exc:  # withdrawn, nothing started: the item waits for the next go
+            log.warning("queue item %s not started: %s", head.id, exc)
             return
         except (StorageError, ValueError, RuntimeError) as exc:
             log.warning("queue item %s refused: %s", head.id, exc)

@@ -9,9 +9,10 @@ from fastapi import APIRouter, HTTPException, Request, status
 from server.api.deps import Operator, ServiceDep, StateDep, Viewer, Who, signed
 from server.api.routes.lab import start_warnings, started
 from server.devices.rig import RigError
-from server.model.errors import Busy, Latched, StorageError
+from server.model.errors import Busy, Latched, StorageError, Unanswered
 from server.model.events import Action, Event
 from server.model.rig import ClientInfo, JsonSchema, Preset, PresetSpec, RigSnapshot
+from server.runs.commands import wait_answer
 from server.runs.manager import RigService
 from server.spec import TestSpec
 
@@ -22,6 +23,7 @@ COMMAND_TIMEOUT_S = 5.0
 #: Why a command was refused -> HTTP status and the message's prefix.
 _REFUSALS: tuple[tuple[type[Exception], int, str], ...] = (
     (Busy, status.HTTP_409_CONFLICT, ""),
+    (Unanswered, status.HTTP_504_GATEWAY_TIMEOUT, ""),
     (Latched, status.HTTP_409_CONFLICT, ""),
     (StorageError, status.HTTP_507_INSUFFICIENT_STORAGE, "run log refused: "),
     (RigError, status.HTTP_503_SERVICE_UNAVAILABLE, "rig refused: "),
@@ -31,19 +33,16 @@ _REFUSALS: tuple[tuple[type[Exception], int, str], ...] = (
 async def _control(
     svc: RigService, action: Action, who: str, spec: TestSpec | None = None
 ) -> RigSnapshot:
-    """Audit the request (with who), hand it to the worker and wait for its answer."""
+    """Audit the request (with who), hand it to the worker and wait for its answer (504
+    when it does not come; the command is then withdrawn, or the message says it ran)."""
     if spec is None:
         svc.audit(action, who)
         fut = svc.command(action, by=who)
     else:
         svc.audit(action, who, operator=spec.operator, sample=spec.sample_label)
         fut = svc.command(action, spec=spec, by=who)
-    try:
-        return await asyncio.wait_for(asyncio.wrap_future(fut), COMMAND_TIMEOUT_S)
-    except TimeoutError as exc:
-        raise HTTPException(
-            status.HTTP_504_GATEWAY_TIMEOUT, "the control worker did not answer"
-        ) from exc
+    try:  # a command the worker did not take in time is withdrawn: it never runs later
+        return await asyncio.to_thread(wait_answer, fut, COMMAND_TIMEOUT_S)
     except Exception as exc:
         for kind, code, prefix in _REFUSALS:
             if isinstance(exc, kind):

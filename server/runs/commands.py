@@ -1,0 +1,75 @@
+"""A command for the rig worker and its answer, across threads.
+
+A caller (a route, the queue, ``hfrr batch``) hands a command to the worker
+(:meth:`RigService.command`) and waits for the answer with :func:`wait_answer`. A command
+the worker has not taken when its caller stops waiting is withdrawn (its future cancelled)
+and never runs: a START that was answered "the control worker did not answer" must not
+drive the coil later, and a queue item must not start twice. Stop, abort and halt run even
+when withdrawn (they only make the rig safer); their answer then goes nowhere.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import logging
+from dataclasses import dataclass
+
+from server.model.errors import Unanswered
+from server.model.rig import RigSnapshot
+
+log = logging.getLogger("hfrr.worker")
+
+#: Commands the worker runs even when their caller has withdrawn them.
+SAFE_COMMANDS = frozenset({"stop", "abort", "halt"})
+
+
+@dataclass
+class Command:
+    """One request to the worker: its handler's name (``_cmd_<name>``), keyword arguments
+    and the future its caller waits on."""
+
+    name: str
+    args: dict[str, object]
+    future: concurrent.futures.Future[RigSnapshot]
+
+    def take(self) -> bool:
+        """Mark the command taken by the worker; False when it was withdrawn and must not
+        run (a withdrawn stop, abort or halt still runs)."""
+        if self.future.set_running_or_notify_cancel():
+            return True
+        if self.name in SAFE_COMMANDS:
+            log.warning("%s: its caller stopped waiting; run all the same", self.name)
+            return True
+        log.warning("%s withdrawn by its caller before the worker took it: not run", self.name)
+        return False
+
+    def answer(self, result: RigSnapshot) -> None:
+        if not self.future.cancelled():
+            self.future.set_result(result)
+
+    def fail(self, exc: BaseException) -> None:
+        if not self.future.cancelled():
+            self.future.set_exception(exc)
+
+
+def wait_answer(fut: concurrent.futures.Future[RigSnapshot], timeout_s: float) -> RigSnapshot:
+    """The worker's answer to a command (its error is raised here), waiting ``timeout_s``.
+
+    When the worker has not taken the command by then it is withdrawn and
+    :class:`Unanswered` raised; when it has, its answer is awaited another ``timeout_s``
+    (handlers are short), then :class:`Unanswered` says it was taken.
+    """
+    try:
+        return fut.result(timeout_s)
+    except TimeoutError:
+        if fut.cancel():
+            raise Unanswered(
+                f"the control worker did not take the command within {timeout_s:g} s; "
+                "it was withdrawn and will not run"
+            ) from None
+    try:
+        return fut.result(timeout_s)
+    except TimeoutError:
+        raise Unanswered(
+            f"the control worker took the command but did not finish it within {2 * timeout_s:g} s"
+        ) from None
