@@ -15,11 +15,13 @@ from collections.abc import Iterator
 
 import pytest
 
+from server.devices.rig import SampleBlock
 from server.devices.sim.simulated_rig import SimulatedRig
 from server.model.errors import StorageError, Unanswered
+from server.model.record import RunRecord
 from server.model.rig import RigSnapshot
 from server.model.states import ACTIVE, RunState
-from server.runs.commands import Command, wait_answer
+from server.runs.commands import Command, wait_answer, wait_stop
 from server.runs.manager import NullRecorder, RigService
 from server.spec import TestSpec
 from tests.conftest import wait_for
@@ -104,3 +106,40 @@ def test_an_answer_taken_just_in_time_is_waited_for() -> None:
     assert slow.set_running_or_notify_cancel()
     with pytest.raises(Unanswered, match="took the command but did not finish"):
         wait_answer(slow, 0.05)
+
+
+class HangingRecorder(NullRecorder):
+    """Records nothing; once ``hang`` is set, its next ``samples`` call (the worker's, on a
+    block of the run) waits for ``release``: a worker that hangs while the coil is driven."""
+
+    def __init__(self) -> None:
+        self.hang = threading.Event()
+        self.entered = threading.Event()
+        self.release = threading.Event()
+
+    def samples(self, run: RunRecord, block: SampleBlock) -> None:
+        if self.hang.is_set() and not self.entered.is_set():
+            self.entered.set()
+            assert self.release.wait(30)
+
+
+def test_a_stop_the_hung_worker_does_not_take_switches_the_coil_off_directly() -> None:
+    rig = SimulatedRig(speed=5.0)
+    rec = HangingRecorder()
+    svc = RigService(rig, lambda m: None, rig_id="t", recorder=rec)
+    svc.start_worker()
+    try:
+        wait_answer(svc.command("start", spec=SPEC, by="test"), 30)
+        wait_for(lambda: rig.health().driving, timeout=20)
+        rec.hang.set()
+        assert rec.entered.wait(30)  # the worker hangs with the coil driven
+        assert rig.health().driving
+        with pytest.raises(Unanswered, match="switched off directly"):
+            wait_stop(svc.command("stop", by="test"), 0.2, svc.make_safe)
+        assert not rig.health().driving
+        rec.release.set()  # the worker comes back and still runs the stop
+        wait_for(lambda: svc.machine.state not in ACTIVE, timeout=20)
+        assert svc.machine.state is RunState.STOPPED and svc.worker_alive
+    finally:
+        rec.release.set()
+        svc.shutdown()

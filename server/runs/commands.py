@@ -5,13 +5,16 @@ A caller (a route, the queue, ``hfrr batch``) hands a command to the worker
 the worker has not taken when its caller stops waiting is withdrawn (its future cancelled)
 and never runs: a START that was answered "the control worker did not answer" must not
 drive the coil later, and a queue item must not start twice. Stop, abort and halt run even
-when withdrawn (they only make the rig safer); their answer then goes nowhere.
+when withdrawn (they only make the rig safer); their answer then goes nowhere. A stop or
+abort the worker does not take in time (a worker that hangs while the coil is driven)
+switches the coil off directly as well (:func:`wait_stop`).
 """
 
 from __future__ import annotations
 
 import concurrent.futures
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from server.model.errors import Unanswered
@@ -73,3 +76,17 @@ def wait_answer(fut: concurrent.futures.Future[RigSnapshot], timeout_s: float) -
         raise Unanswered(
             f"the control worker took the command but did not finish it within {2 * timeout_s:g} s"
         ) from None
+
+
+def wait_stop(
+    fut: concurrent.futures.Future[RigSnapshot], timeout_s: float, make_safe: Callable[[], None]
+) -> RigSnapshot:
+    """:func:`wait_answer` for a stop or abort: when the worker does not take it in time, the
+    coil is switched off directly (``make_safe``, the rig's own stop) and
+    :class:`Unanswered` says so; the worker still runs the command when it comes back."""
+    try:
+        return wait_answer(fut, timeout_s)
+    except Unanswered as exc:
+        log.error("the control worker did not answer a stop: the coil is switched off directly")
+        make_safe()
+        raise Unanswered(f"{exc}; the coil was switched off directly") from None

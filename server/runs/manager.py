@@ -197,6 +197,11 @@ class RigService:
         self._commands.put(Command(name, args, fut))
         return fut
 
+    def make_safe(self) -> None:
+        """Switch the coil off from the calling thread, past the worker (one that does not
+        answer a stop); the rig's stop never raises."""
+        self.rig.stop()
+
     def audit(self, action: Action, by: str, **fields: Any) -> ControlAction:
         """Log an operator's request (with who) in the event list and the run log."""
         event = ControlAction(action=action, by=by, **fields)

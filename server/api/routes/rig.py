@@ -12,7 +12,7 @@ from server.devices.rig import RigError
 from server.model.errors import Busy, Latched, StorageError, Unanswered
 from server.model.events import Action, Event
 from server.model.rig import ClientInfo, JsonSchema, Preset, PresetSpec, RigSnapshot
-from server.runs.commands import wait_answer
+from server.runs.commands import wait_answer, wait_stop
 from server.runs.manager import RigService
 from server.spec import TestSpec
 
@@ -42,6 +42,8 @@ async def _control(
         svc.audit(action, who, operator=spec.operator, sample=spec.sample_label)
         fut = svc.command(action, spec=spec, by=who)
     try:  # a command the worker did not take in time is withdrawn: it never runs later
+        if action in ("stop", "abort"):  # ... and a stop unanswered switches the coil off
+            return await asyncio.to_thread(wait_stop, fut, COMMAND_TIMEOUT_S, svc.make_safe)
         return await asyncio.to_thread(wait_answer, fut, COMMAND_TIMEOUT_S)
     except Exception as exc:
         for kind, code, prefix in _REFUSALS:
