@@ -40,6 +40,7 @@ from server.devices.dsp.protocol import (
     MOTION_NOT_STARTED,
     POSITION_COUNT_M,
     Centring,
+    ConfigFlags,
     Configure,
     SampleArray,
     Samples,
@@ -170,6 +171,9 @@ class PageStream:
         #: handed out on a block
         self._centring: Centring | None = None
         self._centred: dict[str, float] = {}
+        #: START_MOTION took effect in a run that centres: every tick before the drive's is
+        #: the move's or at rest, even before the first CENTRING message has arrived
+        self._before_drive = False
 
     @property
     def queued(self) -> int:
@@ -202,6 +206,7 @@ class PageStream:
         self.motion_index = None
         self._centring = None
         self._centred = {}
+        self._before_drive = False
 
     def add_slow(self, msg: Slow) -> None:
         """Queue a SLOW message of the run (rides on the block that reaches its tick)."""
@@ -209,9 +214,19 @@ class PageStream:
             self.motion_index = msg.motion_start_index
         self._slow.append(msg)
 
+    def motion_acked(self) -> None:
+        """START_MOTION was acknowledged. In a run configured with ``CENTRE`` the drive
+        starts only after the move, which a CENTRING message announces; pages at rest sent
+        before that message (the partial page before the move) may reach the host after
+        the ACK and before it, and must not start the run's clock."""
+        c = self.config
+        if c is not None and c.flags & ConfigFlags.CENTRE:
+            self._before_drive = True
+
     def add_centring(self, msg: Centring) -> None:
         """The centring move started or ended; an ended move sets the motion start."""
         self._centring = msg
+        self._before_drive = True
         if msg.ended:
             if self.motion_index is None:
                 self.motion_index = msg.drive_index
@@ -225,11 +240,15 @@ class PageStream:
             }
 
     def _is_centring(self, index: int) -> bool:
-        """DSP tick ``index`` comes before the drive of a run that centres: the move's, or
-        one at rest still on its way when START_MOTION took effect (the first CENTRING
-        message overtakes those pages). Neither may start the run's clock."""
+        """DSP tick ``index`` comes before the drive of a run that centres, once START_MOTION
+        took effect: the move's, or one at rest still on its way. Neither may start the
+        run's clock. The drive's tick is the ended CENTRING's ``drive_index``, else SLOW's
+        ``motion_start_index`` (should that CENTRING be lost); unknown: before the drive."""
+        if not self._before_drive:
+            return False
         m = self._centring
-        return m is not None and index < m.drive_index
+        drive = m.drive_index if m is not None and m.ended else self.motion_index
+        return drive is None or index < drive
 
     def _take_centred(self, centring: bool, next_index: int) -> dict[str, float]:
         """The move's result, once: on its last centring block or the first one after."""

@@ -335,6 +335,7 @@ class SerialDspRig(DspLink):
 
     def _motion_acked(self) -> None:
         self._driving = True
+        self._stream.motion_acked()
 
     @property
     def motion_t_s(self) -> float | None:

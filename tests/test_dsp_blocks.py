@@ -1,0 +1,108 @@
+"""Which of a run's DSP pages come before the drive (``SampleBlock.centring``).
+
+In a run configured with ``CENTRE`` the DSP answers START_MOTION with its ACK, then sends the
+partial page at rest it was filling, then CENTRING (the move starts). A host that takes its
+queued pages between the ACK and that CENTRING used to hand the rest page out as the run's
+first driven block: the run's clock started there, its first cycle was the plate at rest
+off centre (-688.5 um in a CI dry run of ``test_centring``) and the move's time counted as
+test time. The pages here are real protocol messages fed to the driver's own PageStream.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from server.devices.dsp.blocks import PageStream, StreamLimits
+from server.devices.dsp.protocol import (
+    MOTION_NOT_STARTED,
+    Centring,
+    CentringResult,
+    ConfigFlags,
+    Configure,
+    ControllerCode,
+    Samples,
+    Slow,
+)
+from server.devices.rig import SampleBlock
+
+PAGE = 40
+#: -688.5 um off centre (0.5 um counts), where a travel trip leaves the plate
+REST_COUNTS = -1377
+
+
+def page(first: int, counts: int = REST_COUNTS) -> Samples:
+    z = np.zeros(PAGE)
+    return Samples.from_arrays(
+        first,
+        1,
+        position_counts=np.full(PAGE, counts),
+        voltage_v=z,
+        friction_n=z,
+        normal_force_n=np.full(PAGE, 6.0),
+        amplitude_m=z,
+    )
+
+
+def stream(flags: ConfigFlags) -> PageStream:
+    s = PageStream(StreamLimits())
+    config = Configure(
+        controller=ControllerCode.DAC, frequency_hz=50.0, amplitude_m=200e-6, flags=flags
+    )
+    s.begin(config, 10_000.0, 0)
+    return s
+
+
+def take(s: PageStream) -> SampleBlock:
+    block = s.take_block()
+    assert block is not None
+    return block
+
+
+def moving(start: int) -> Centring:
+    return Centring(start, MOTION_NOT_STARTED, -688.5e-6, -688.5e-6, 0.0, CentringResult.MOVING)
+
+
+def ended(start: int, drive: int) -> Centring:
+    return Centring(start, drive, -688.5e-6, 1e-6, 0.06, CentringResult.CENTRED, 1)
+
+
+def slow(index: int, motion_start_index: int = MOTION_NOT_STARTED) -> Slow:
+    return Slow(index, 25.0, 0.0, 22.0, 45.0, motion_start_index)
+
+
+def test_a_rest_page_between_the_motion_ack_and_the_first_centring_is_not_driven() -> None:
+    s = stream(ConfigFlags.ANTIWINDUP | ConfigFlags.CENTRE)
+    s.add(page(0), 0.0, 0)
+    s.motion_acked()
+    rest = take(s)  # taken before CENTRING arrived
+    assert rest.centring and rest.n == PAGE
+    s.add_centring(moving(PAGE))
+    s.add(page(PAGE), 0.0, 0)
+    assert take(s).centring
+    s.add_centring(ended(PAGE, 2 * PAGE))
+    s.add(page(2 * PAGE, counts=2), 0.0, 0)
+    drive = take(s)
+    assert not drive.centring and drive.centred["start_offset_um"] == -688.5
+    assert s.motion_t_s == 2 * PAGE / 10_000.0
+
+
+def test_without_centre_or_before_start_motion_pages_are_not_held_as_centring() -> None:
+    plain = stream(ConfigFlags.ANTIWINDUP)
+    plain.add(page(0), 0.0, 0)
+    plain.motion_acked()
+    assert not take(plain).centring  # a run that does not centre drives from its next page
+    heated = stream(ConfigFlags.CENTRE | ConfigFlags.HEATER)
+    heated.add(page(0), 0.0, 0)
+    assert not take(heated).centring  # heating: START_MOTION not sent yet
+
+
+def test_a_lost_centring_end_gives_way_to_the_slow_motion_start() -> None:
+    s = stream(ConfigFlags.CENTRE)
+    s.motion_acked()
+    s.add_centring(moving(0))
+    s.add(page(0), 0.0, 0)
+    assert take(s).centring
+    # the ended CENTRING never arrives; SLOW names the drive's first tick
+    s.add_slow(slow(2 * PAGE, motion_start_index=PAGE))
+    s.add(page(PAGE, counts=2), 0.0, 0)
+    assert not take(s).centring
