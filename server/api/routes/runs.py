@@ -236,7 +236,9 @@ def delete_run(run_id: str, rec: RunLogDep, svc: ServiceDep, who: Who) -> Delete
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no run {run_id!r}") from None
     except concurrent.futures.TimeoutError as exc:
         raise HTTPException(
-            status.HTTP_503_SERVICE_UNAVAILABLE, "the run log writer did not answer"
+            status.HTTP_503_SERVICE_UNAVAILABLE,
+            "the run log writer did not answer; the deletion stays queued and may still "
+            "happen: list the runs again",
         ) from exc
     svc.note(event)
     return result
