@@ -111,14 +111,14 @@ def test_a_warm_up_longer_than_the_link_timeout_does_not_trip_the_first_run(
     """A fresh install compiles the run path (seconds on a loaded machine): done at the
     first START, that kept the worker from polling, the START timed out (504) and the
     simulated rig looked like a stale link (``link_lost`` at arming; a CI dry run). The
-    server's numba cache is this machine's without the cycle analyzer's and the interlocks'
-    kernels (runs/), so its warm-up really compiles them; the rest starts as fast as ever."""
+    server's numba cache is this machine's without the cycle analyzer's kernel, so its
+    warm-up really compiles that (seconds); the rest starts as fast as ever."""
     src = Path(os.environ["NUMBA_CACHE_DIR"])
     cache = tmp_path / "numba"
     shutil.copytree(
         src,
         cache,
-        ignore=lambda d, names: [n for n in names if n.startswith("runs_")],
+        ignore=lambda d, names: [n for n in names if n.startswith("cycle_kernel.analyse")],
     )
     srv = server_factory("--speed", "5", env={"NUMBA_CACHE_DIR": str(cache)})
     spec = {"controller": "dac", "frequency_hz": 50, "amplitude_um": 200, "duration_s": 1.0}
