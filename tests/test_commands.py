@@ -100,8 +100,9 @@ def test_an_answer_taken_just_in_time_is_waited_for() -> None:
     fut: concurrent.futures.Future[RigSnapshot] = concurrent.futures.Future()
     assert fut.set_running_or_notify_cancel()  # the worker has taken it, not yet answered
     snap = RigSnapshot.model_construct()
-    threading.Timer(0.3, fut.set_result, (snap,)).start()
-    assert wait_answer(fut, 0.2) is snap
+    # answered after the first wait (0.5 s), well inside the second (to 1.0 s)
+    threading.Timer(0.6, fut.set_result, (snap,)).start()
+    assert wait_answer(fut, 0.5) is snap
     slow: concurrent.futures.Future[RigSnapshot] = concurrent.futures.Future()
     assert slow.set_running_or_notify_cancel()
     with pytest.raises(Unanswered, match="took the command but did not finish"):
