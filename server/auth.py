@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import json
 import os
-import secrets
 from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntEnum
@@ -29,6 +28,7 @@ from server.storage.users import (
     UserRole,
     UserStore,
     digest,
+    new_secret,
 )
 
 COOKIE_NAME = "hfrr_session"
@@ -72,7 +72,7 @@ def load_tokens(data_dir: Path, operator: str | None, viewer: str | None) -> Tok
     changed = False
     for key in ("operator", "viewer", "secret"):
         if key not in stored:
-            stored[key] = secrets.token_urlsafe(24)
+            stored[key] = new_secret()
             changed = True
     if changed:
         tmp = path.with_suffix(".tmp")

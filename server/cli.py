@@ -256,7 +256,9 @@ def _add_queue(sub: argparse._SubParsersAction) -> None:
         p = qsub.add_parser(name)
         p.add_argument("--url", default=os.environ.get("HFRR_URL", "http://127.0.0.1:8000"))
         p.add_argument(
-            "--token", default=os.environ.get("HFRR_TOKEN"), help="operator token (HFRR_TOKEN)"
+            "--token",
+            default=os.environ.get("HFRR_TOKEN"),
+            help="operator token (HFRR_TOKEN); an older token beginning with '-' as --token=TOKEN",
         )
         if name == "add":
             p.add_argument("--recipe", help="recipe name, e.g. iso-12156-1")

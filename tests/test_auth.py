@@ -15,7 +15,7 @@ from server.auth import (
     origin_allowed,
 )
 from server.storage.db import RunDatabase, default_url
-from server.storage.users import UserStore
+from server.storage.users import UserStore, new_secret
 
 
 def test_tokens_are_made_once_kept_private_and_reused(tmp_path: Path) -> None:
@@ -87,3 +87,20 @@ def test_origin_check() -> None:
     assert not origin_allowed("http://evil:8000", "rig:8000", "http", [])
     assert origin_allowed("http://evil:8000", "rig:8000", "http", ["http://evil:8000"])
     assert not origin_allowed("http://rig:8000", None, "http", [])
+
+
+def test_no_token_begins_with_a_dash_so_a_command_line_takes_it() -> None:
+    """``hfrr queue add --token -x…`` is an argparse error ("expected one argument"), and one
+    URL-safe token in 64 began with "-" (a CI run's operator token did). 2000 new secrets and
+    200 data directories' tokens: none begins so; each is 32 characters and unique."""
+    secrets_ = [new_secret() for _ in range(2000)]
+    assert not [s for s in secrets_ if s.startswith("-")]
+    assert {len(s) for s in secrets_} == {32} and len(set(secrets_)) == len(secrets_)
+
+
+def test_tokens_files_have_no_token_beginning_with_a_dash(tmp_path: Path) -> None:
+    made = []
+    for n in range(200):
+        t = load_tokens(tmp_path / f"d{n}", None, None)
+        made += [t.operator, t.viewer]
+    assert not [s for s in made if s.startswith("-")] and len(set(made)) == len(made)

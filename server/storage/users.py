@@ -71,7 +71,13 @@ def digest(secret: str | bytes) -> str:
 
 
 def new_secret() -> str:
-    return secrets.token_urlsafe(24)
+    """A random token: 24 bytes as URL-safe base64 (32 characters), never beginning with
+    "-", so that a command line takes it as an option's value (``hfrr queue add --token
+    -x…`` is an argparse error; one token in 64 began so)."""
+    while True:
+        token = secrets.token_urlsafe(24)
+        if not token.startswith("-"):
+            return token
 
 
 def _user(row: object) -> User:
