@@ -188,40 +188,39 @@ class Verdict(BaseModel):
     text: str
 
 
+def _judge_margin(margin_um: float, reproducibility_um: float | None) -> tuple[bool | None, str]:
+    """Whether |margin| ≤ R (None when R is not known), and the words that say so."""
+    if reproducibility_um is None:
+        return None, "; the method's reproducibility is not known, so the margin is not judged"
+    r_txt = f"the method's reproducibility ({reproducibility_um:.0f} µm)"
+    if abs(margin_um) <= reproducibility_um:
+        return True, f" but lies within {r_txt} of the limit"
+    return False, f" by {abs(margin_um):.1f} µm, more than {r_txt}"
+
+
 def _verdict(
     spec: SpecLimit,
     result_um: float,
     basis: Literal["ws1.4", "mwsd"],
     reproducibility_um: float | None,
 ) -> Verdict:
-    passes = result_um <= spec.limit_um
     margin = spec.limit_um - result_um
     label = "WS1.4" if basis == "ws1.4" else "MWSD"
     head = (
-        f"{label} {result_um:.1f} µm {'passes' if passes else 'fails'} "
+        f"{label} {result_um:.1f} µm {'passes' if margin >= 0.0 else 'fails'} "
         f"{spec.name} ({spec.limit_um:.0f} µm)"
     )
-    within: bool | None
-    if reproducibility_um is None:
-        within = None
-        text = f"{head}; the method's reproducibility is not known, so the margin is not judged"
-    else:
-        within = abs(margin) <= reproducibility_um
-        r_txt = f"the method's reproducibility ({reproducibility_um:.0f} µm)"
-        if within:
-            text = f"{head} but lies within {r_txt} of the limit"
-        else:
-            text = f"{head} by {abs(margin):.1f} µm, more than {r_txt}"
+    within, tail = _judge_margin(margin, reproducibility_um)
     return Verdict(
         spec=spec.name,
         limit_um=spec.limit_um,
         result_um=result_um,
         result_basis=basis,
-        passes=passes,
+        passes=margin >= 0.0,
         margin_um=margin,
         reproducibility_um=reproducibility_um,
         within_reproducibility=within,
-        text=text,
+        text=head + tail,
     )
 
 
@@ -293,7 +292,6 @@ def compute_result(scar: ScarInput, recipe: Recipe) -> ResultRecord:
     mwsd = mwsd_um(scar.scar_x_um, scar.scar_y_um)
     t_air = scar.air_temperature_mean_c
     rh = scar.relative_humidity_mean_pct
-    p_sat = saturation_vapour_pressure_kpa(t_air)
     avp = absolute_vapour_pressure_kpa(rh, t_air)
     ws14: float | None = None
     basis: Literal["ws1.4", "mwsd"] = "mwsd"
@@ -324,9 +322,9 @@ def compute_result(scar: ScarInput, recipe: Recipe) -> ResultRecord:
         recipe_edition=recipe.edition,
         inputs=scar,
         mwsd_um=mwsd,
-        air_temperature_mean_c=t_air,
-        relative_humidity_mean_pct=rh,
-        saturation_vapour_pressure_kpa=p_sat,
+        air_temperature_mean_c=scar.air_temperature_mean_c,
+        relative_humidity_mean_pct=scar.relative_humidity_mean_pct,
+        saturation_vapour_pressure_kpa=saturation_vapour_pressure_kpa(t_air),
         avp_kpa=avp,
         humidity_correction=recipe.humidity_correction,
         hcf_um_per_kpa=recipe.hcf_um_per_kpa if ws14 is not None else None,
