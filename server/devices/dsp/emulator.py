@@ -59,6 +59,7 @@ from server.devices.dsp.emulator_options import Faults as Faults
 from server.devices.dsp.protocol import (
     CONTROLLER_KINDS,
     CRC_LEN,
+    DEFAULT_BAUD,
     MAX_WIRE_FRAME_LEN,
     POSITION_COUNT_M,
     PROTOCOL_VERSION,
@@ -131,7 +132,7 @@ class DspEmulator:
         transport: Transport,
         *,
         faults: Faults | None = None,
-        baud: int = 3_000_000,
+        baud: int = DEFAULT_BAUD,
         heartbeat_timeout_ms: int | None = None,
         normal_force_n: float = 6.0,
         seed: int = 0,
@@ -171,12 +172,8 @@ class DspEmulator:
         self.state = State.IDLE
         self.trip_mask = Trip.NONE
         self.config: Configure | None = None
-        self.rx_errors = 0
-        self.samples_sent = 0
-        self.samples_dropped = 0
-        self.frames_sent = 0
-        self.bytes_sent = 0
-        self.overruns = 0
+        self.rx_errors = self.overruns = 0
+        self.samples_sent = self.samples_dropped = self.frames_sent = self.bytes_sent = 0
         self._seq = 0
         self._inflight = b""
         self._budget = 0.0
@@ -346,21 +343,24 @@ class DspEmulator:
             self._handle(seq, msg, now)
 
     def _handle(self, seq: int, msg: Message, now: float) -> None:
+        """Act on one good host -> DSP frame (the firmware's switch on the frame type)."""
         if direction_of(msg.TYPE) is Direction.DSP_TO_HOST:
             self.nack(seq, int(msg.TYPE), ErrorCode.UNKNOWN_TYPE)
-        elif isinstance(msg, Heartbeat):
-            if msg.flags & HeartbeatFlags.REQUEST_HELLO:
-                self.tx.hello.append(self.hello())
-            if msg.flags & HeartbeatFlags.REQUEST_STATUS:
-                self.queue_status()
-        elif isinstance(msg, Configure):
-            self._on_configure(seq, msg)
-        elif isinstance(msg, Start):
-            self._on_start(seq, now)
-        elif isinstance(msg, StartMotion):
-            self._on_start_motion(seq)
-        elif isinstance(msg, Stop):
-            self._on_stop(seq)
+            return
+        match msg:
+            case Heartbeat(flags=flags):
+                if flags & HeartbeatFlags.REQUEST_HELLO:
+                    self.tx.hello.append(self.hello())
+                if flags & HeartbeatFlags.REQUEST_STATUS:
+                    self.queue_status()
+            case Configure():
+                self._on_configure(seq, msg)
+            case Start():
+                self._on_start(seq, now)
+            case StartMotion():
+                self._on_start_motion(seq)
+            case Stop():
+                self._on_stop(seq)
 
     def _on_configure(self, seq: int, msg: Configure) -> None:
         if self.state in (State.RUNNING, State.STOPPING):

@@ -13,7 +13,7 @@ import sys
 
 import serial
 
-from server.devices.dsp.protocol import PROTOCOL_VERSION, Capability
+from server.devices.dsp.protocol import DEFAULT_BAUD, PROTOCOL_VERSION, Capability
 from server.devices.dsp.transports import (
     PtyTransport,
     SerialTransport,
@@ -64,7 +64,7 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
         "as 'LISTEN socket://HOST:PORT'); any other pyserial URL or device is opened as is",
     )
     p.add_argument(
-        "--baud", type=int, default=3_000_000, help="UART rate; output paced at baud/10 B/s"
+        "--baud", type=int, default=DEFAULT_BAUD, help="UART rate; output paced at baud/10 B/s"
     )
     p.add_argument(
         "--heartbeat-timeout-ms",
@@ -157,8 +157,8 @@ def run_from_args(args: argparse.Namespace) -> int:
         stall_after_s=args.stall_after_s,
         stall_for_s=args.stall_for_s,
         die_after_s=args.die_after_s,
-        ignore_heartbeats=args.ignore_heartbeats,
         hidden_capabilities=Capability.CENTRING if args.without_centring else Capability.NONE,
+        ignore_heartbeats=args.ignore_heartbeats,
         protocol_version=args.protocol_version,
         garbage_at_connect_s=args.garbage_at_connect,
         thermal=ThermalFault(kind=args.thermal_fault, at_s=args.thermal_fault_at_s),

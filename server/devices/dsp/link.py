@@ -29,6 +29,8 @@ from typing import Final
 import serial
 
 from server.devices.dsp.protocol import (
+    DEFAULT_BAUD,
+    DEFAULT_HEARTBEAT_TIMEOUT_MS,
     LAYOUTS,
     Ack,
     Centring,
@@ -88,8 +90,8 @@ class LinkSettings:
     port is reopened (the DSP sends STATUS at 10 Hz, so silence means a dead adapter or DSP).
     """
 
-    baudrate: int = 3_000_000
-    heartbeat_timeout_ms: int = 500
+    baudrate: int = DEFAULT_BAUD
+    heartbeat_timeout_ms: int = DEFAULT_HEARTBEAT_TIMEOUT_MS
     connect_timeout_s: float = 3.0
     ack_timeout_s: float = 0.25
     command_attempts: int = 3

@@ -158,6 +158,11 @@ MAX_SAMPLES_PER_PAGE: Final = 40
 PAGE_FLUSH_MS: Final = 50
 #: Bits per byte on an 8N1 UART (start + 8 data + stop).
 UART_BITS_PER_BYTE: Final = 10
+#: The link's UART rate unless configured otherwise, baud (docs/dsp-protocol.md section 12).
+DEFAULT_BAUD: Final = 3_000_000
+#: The DSP's watchdog unless CONFIGURE says otherwise: host silence after which it ramps the
+#: coil down, ms.
+DEFAULT_HEARTBEAT_TIMEOUT_MS: Final = 500
 
 
 def cobs_max_encoded_len(n: int) -> int:
@@ -669,7 +674,7 @@ class Configure(_FixedPayload):
     ramp_s: float = 0.0
     travel_limit_m: float = 1e-3
     voltage_limit_v: float = 42.0
-    heartbeat_timeout_ms: int = 500
+    heartbeat_timeout_ms: int = DEFAULT_HEARTBEAT_TIMEOUT_MS
     decimation: int = 1
     flags: ConfigFlags = ConfigFlags.ANTIWINDUP
     heater_setpoint_c: float = 0.0
@@ -1232,13 +1237,8 @@ class FrameDecoder:
         self._overflow = False
         self._garbage = False
         self._last_seq: dict[Direction, int] = {}
-        self.crc_errors = 0
-        self.framing_errors = 0
-        self.version_errors = 0
-        self.value_errors = 0
-        self.bytes_discarded = 0
-        self.resyncs = 0
-        self.frames_ok = 0
+        self.crc_errors = self.framing_errors = self.version_errors = self.value_errors = 0
+        self.bytes_discarded = self.resyncs = self.frames_ok = 0
         self.gaps_by_direction: dict[Direction, int] = dict.fromkeys(Direction, 0)
         self.last_error: ProtocolError | None = None
 
