@@ -10,7 +10,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, Field, TypeAdapter, field_serializer
+from pydantic import AliasChoices, BaseModel, Field, TypeAdapter, field_serializer
 
 from server.devices.rig import RigHealth, RigInfo
 from server.model.cycles import CycleBatch, CycleMetrics
@@ -35,7 +35,7 @@ class StateInfo(BaseModel):
 
     state: RunState
     previous: RunState | None = None
-    transition_seq: int = 0
+    transition_seq: int = Field(0, validation_alias=AliasChoices("transition_seq", "seq"))
     at: float | None = Field(None, description="unix time of the transition, s")
     run_id: str | None = None
     reason: str | None = None

@@ -594,17 +594,7 @@ class RigService:
         )
         if run is not None and state not in (RunState.IDLE,):
             run.state = state
-        event = StateChange(
-            seq=tr.seq,
-            at=tr.at,
-            previous=tr.previous,
-            state=tr.state,
-            reason=reason,
-            values=tr.values,
-            by=by,
-            run_id=tr.run_id,
-        )
-        self._event(event)
+        self._event(StateChange.model_validate(tr, from_attributes=True))
         log.info("state %s -> %s (%s) by %s", tr.previous, tr.state, reason, by)
         self.publish(State(state=_state_info(tr), run=run.info() if run else None))
         return tr
@@ -671,13 +661,4 @@ def _round(a: np.ndarray, nd: int) -> list[float]:
 
 
 def _state_info(tr: Transition) -> StateInfo:
-    return StateInfo(
-        state=tr.state,
-        previous=tr.previous,
-        transition_seq=tr.seq,
-        at=tr.at,
-        run_id=tr.run_id,
-        reason=tr.reason,
-        values=tr.values,
-        by=tr.by,
-    )
+    return StateInfo.model_validate(tr, from_attributes=True)

@@ -7,7 +7,6 @@ import json
 from sqlalchemy import Connection, Engine, delete, insert, select, update
 
 from server.model.queue import QueueItem, QueueStatus
-from server.spec import TestSpec
 from server.storage import schema
 
 
@@ -26,21 +25,7 @@ class SqlQueueStore:
                 select(q).where(q.c.rig_id == self.rig_id, q.c.status != QueueStatus.REMOVED.value)
             ).all()
         return [
-            QueueItem(
-                id=r.id,
-                position=r.position,
-                spec=TestSpec.model_validate(json.loads(r.spec_json)),
-                status=r.status,
-                run_id=r.run_id,
-                outcome=r.outcome,
-                created_at=r.created_at,
-                created_by=r.created_by,
-                confirmed_by=r.confirmed_by,
-                note=r.note,
-                started_at=r.started_at,
-                finished_at=r.finished_at,
-            )
-            for r in rows
+            QueueItem.model_validate({**r._mapping, "spec": json.loads(r.spec_json)}) for r in rows
         ]
 
     def save(self, item: QueueItem) -> None:
