@@ -51,8 +51,8 @@ class Principal:
     role: Role
     label: str
     user: str | None = None
-    cookie: bool = False
     credential: str | None = None
+    cookie: bool = False
 
 
 @dataclass(frozen=True)

@@ -29,6 +29,13 @@ from dataclasses import dataclass, field
 
 log = logging.getLogger("hfrr.hub")
 
+#: Pages a client's queue holds before the oldest is dropped.
+PAGE_CAPACITY = 50
+#: Queued pages beyond which a client counts as lagging (a state message then drops them).
+LAG_PAGES = 5
+#: Queued messages beyond which a client counts as a dead reader and is disconnected.
+MAX_ENTRIES = 20_000
+
 DROPPABLE = frozenset({"page", "heartbeat"})
 #: Messages a lagging client should see at once: its queued pages are dropped for them.
 URGENT = frozenset({"state", "trip"})
@@ -46,10 +53,9 @@ class Client:
 
     send: Callable[[str], Awaitable[None]]
     role: str
-    page_capacity: int = 50
-    #: queued pages beyond which a client counts as lagging (a state then drops them)
-    lag_pages: int = 5
-    max_entries: int = 20000
+    page_capacity: int = PAGE_CAPACITY
+    lag_pages: int = LAG_PAGES
+    max_entries: int = MAX_ENTRIES
     seq: int = 0
     dropped_pages: int = 0
     sent: int = 0

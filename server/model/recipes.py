@@ -14,11 +14,11 @@ class ConditionSummary(BaseModel):
 
     label: str | None = None
     frequency_hz: float
-    amplitude_um: float
+    amplitude_um: float = Field(description="peak amplitude, µm (stroke p-p / 2)")
     normal_force_n: float
     duration_s: float
-    fluid_temperature_c: float | None = None
-    fluid_volume_ml: float | None = None
+    fluid_temperature_c: float | None = Field(None, description="bath set point, °C")
+    fluid_volume_ml: float | None = Field(None, description="test fluid volume, mL")
     tolerances: dict[str, Tolerance]
     spec: dict[str, Any] | None = Field(
         None,

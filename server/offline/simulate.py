@@ -86,16 +86,15 @@ def build_simulation(spec: SimulationSpec) -> Simulation:
         window=spec.window,
         antiwindup=spec.antiwindup,
     )
-    limit = spec.travel_limit_um * 1e-6 if spec.travel_limit_um else math.inf
     return Simulation(
         ctrl,
         plant=spec.plant,
         rig=spec.rig,
         split=spec.split,
+        x_limit_m=spec.travel_limit_um * 1e-6 if spec.travel_limit_um else math.inf,
         normal_force_n=spec.normal_force_n,
         scenario=spec.scenario,
         noise=spec.noise,
-        x_limit_m=limit,
     )
 
 

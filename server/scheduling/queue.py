@@ -106,11 +106,11 @@ class Queue:
         auto_confirm: bool,
         max_items: int = 1000,
     ) -> None:
+        self._lock = threading.Lock()
         self.store = store
         self.service = service
         self.auto_confirm = auto_confirm
         self.max_items = max_items
-        self._lock = threading.Lock()
         self.items: dict[str, QueueItem] = {i.id: i for i in store.load()}
         for item in self.items.values():
             if item.status is QueueStatus.RUNNING:

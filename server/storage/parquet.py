@@ -26,7 +26,6 @@ from server.storage.db import RunDatabase
 from server.storage.export import (
     CYCLE_COLUMNS,
     CYCLE_ITEMS,
-    WHOLE_RUN,
     SampleExport,
     SampleWindow,
     cycle_pages,
@@ -105,7 +104,7 @@ def _stream(
 def iter_samples_parquet(
     row: Row[Any],
     data_dir: Path,
-    window: SampleWindow = WHOLE_RUN,
+    window: SampleWindow,
     *,
     live: bool = False,
     rows_per_group: int = ROWS_PER_GROUP,

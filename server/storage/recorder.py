@@ -225,8 +225,9 @@ class StorageRecorder:
     def end(self, run: RunRecord) -> None:
         if self._closed:
             return
-        self._active.discard(run.run_id)
-        self._moving.discard(run.run_id)
+        run_id = run.run_id
+        self._active.discard(run_id)
+        self._moving.discard(run_id)
         self._q.put(("end", RunSnap.of(run)))
 
     # -- for the API and tests -----------------------------------------------------------

@@ -17,11 +17,15 @@ from server.model.cycles import CYCLE_FIELDS
 
 metadata = MetaData()
 
+#: Column types of the identifiers that several tables hold (run ids are time-stamped names).
+RUN_ID = String(100)
+RIG_ID = String(40)
+
 runs = Table(
     "runs",
     metadata,
-    Column("id", String(100), primary_key=True),
-    Column("rig_id", String(40), nullable=False),
+    Column("id", RUN_ID, primary_key=True),
+    Column("rig_id", RIG_ID, nullable=False),
     Column("spec_json", Text, nullable=False),
     Column("recipe", String(100)),
     Column("controller", String(20), nullable=False),
@@ -114,7 +118,7 @@ class RunColumns(TypedDict, total=False):
 cycles = Table(
     "cycles",
     metadata,
-    Column("run_id", String(100), primary_key=True),
+    Column("run_id", RUN_ID, primary_key=True),
     Column("idx", Integer, primary_key=True, autoincrement=False),
     *(Column(name, Float) for name in CYCLE_FIELDS),
 )
@@ -125,7 +129,7 @@ cycles = Table(
 cycle_seconds = Table(
     "cycle_seconds",
     metadata,
-    Column("run_id", String(100), primary_key=True),
+    Column("run_id", RUN_ID, primary_key=True),
     Column("second", Integer, primary_key=True, autoincrement=False),
     Column("n", Integer, nullable=False),
     Column("first_idx", BigInteger, nullable=False),
@@ -136,7 +140,7 @@ events = Table(
     "events",
     metadata,
     Column("id", Integer, primary_key=True, autoincrement=True),
-    Column("run_id", String(100)),
+    Column("run_id", RUN_ID),
     Column("at", Float, nullable=False),  # unix s
     Column("type", String(20), nullable=False),
     Column("by", String(200)),
@@ -148,11 +152,11 @@ queue_items = Table(
     "queue_items",
     metadata,
     Column("id", String(40), primary_key=True),
-    Column("rig_id", String(40), nullable=False),
+    Column("rig_id", RIG_ID, nullable=False),
     Column("position", Float, nullable=False),
     Column("status", String(30), nullable=False),
     Column("spec_json", Text, nullable=False),
-    Column("run_id", String(100)),
+    Column("run_id", RUN_ID),
     Column("outcome", String(30)),
     Column("created_at", Float, nullable=False),  # unix s
     Column("created_by", String(200)),
@@ -206,7 +210,7 @@ schema_version = Table(
 lab_status = Table(
     "lab_status",
     metadata,
-    Column("rig_id", String(40), primary_key=True),
+    Column("rig_id", RIG_ID, primary_key=True),
     Column("last_seen", Float, nullable=False),  # unix s
     Column("state", String(20), nullable=False),
     Column("status_json", Text, nullable=False),  # server.lab.status.RigStatus
@@ -215,8 +219,8 @@ lab_status = Table(
 lab_verifications = Table(
     "lab_verifications",
     metadata,
-    Column("run_id", String(100), primary_key=True),
-    Column("rig_id", String(40), nullable=False),
+    Column("run_id", RUN_ID, primary_key=True),
+    Column("rig_id", RIG_ID, nullable=False),
     Column("fluid", String(40), nullable=False),
     Column("at", Float, nullable=False),  # unix s (the run's end)
     Column("value_um", Float, nullable=False),
@@ -232,7 +236,7 @@ lab_calibrations = Table(
     "lab_calibrations",
     metadata,
     Column("id", String(40), primary_key=True),
-    Column("rig_id", String(40), nullable=False),
+    Column("rig_id", RIG_ID, nullable=False),
     Column("kind", String(20), nullable=False),
     Column("at", Float, nullable=False),  # unix s
     Column("by", String(200), nullable=False),

@@ -34,13 +34,14 @@ from server.storage.export import (
 )
 from server.storage.recorder import RunInProgress, StorageRecorder, UnknownRun
 
-router = APIRouter(prefix="/api/runs", tags=["runs"])
 #: (starlette renamed the constant; the number is what clients see)
 HTTP_422 = 422
 #: A CSV download, declared with its media type in OpenAPI.
 CSV_RESPONSE: dict[int | str, dict[str, Any]] = {
     200: {"content": {"text/csv": {"schema": {"type": "string"}}}, "description": "CSV file"}
 }
+
+router = APIRouter(prefix="/api/runs", tags=["runs"])
 
 
 def sample_window(
@@ -187,10 +188,7 @@ def cycles_csv(run_id: str, rec: RunLogDep, _: Viewer) -> StreamingResponse:
 
 @router.get("/{run_id}/cycles", summary="Per-cycle metrics, columnar JSON (for plots)")
 def cycles_json(
-    run_id: str,
-    rec: RunLogDep,
-    _: Viewer,
-    max_points: MaxPoints = None,
+    run_id: str, rec: RunLogDep, _: Viewer, max_points: MaxPoints = None
 ) -> CycleColumns:
     _row(rec, run_id)
     return cycles_columns(rec.db, run_id, max_points)
@@ -213,12 +211,7 @@ def slow_csv(run_id: str, rec: RunLogDep, _: Viewer) -> StreamingResponse:
 
 
 @router.get("/{run_id}/slow", summary="Slow channels, columnar JSON (for plots)")
-def slow_json(
-    run_id: str,
-    rec: RunLogDep,
-    _: Viewer,
-    max_points: MaxPoints = None,
-) -> CycleColumns:
+def slow_json(run_id: str, rec: RunLogDep, _: Viewer, max_points: MaxPoints = None) -> CycleColumns:
     row = _row(rec, run_id)
     return slow_columns_json(row, rec.files.base(row), max_points)
 

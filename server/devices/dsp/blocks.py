@@ -151,10 +151,7 @@ class PageStream:
         self.config: Configure | None = None
         self.rate_hz = 10_000.0
         self.trip: PendingTrip | None = None
-        self.samples_lost = 0
-        self.pages_dropped = 0
-        self.samples = 0
-        self.blocks = 0
+        self.samples_lost = self.pages_dropped = self.samples = self.blocks = 0
         self.lag_s = 0.0
         self._pages: deque[_Page] = deque()
         self._k_base = 0

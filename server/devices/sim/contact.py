@@ -94,11 +94,14 @@ class ContactSeries:
 
 @dataclass(frozen=True, slots=True)
 class _Windows:
+    """Per-window friction, film share, scar diameter (m) and pressure (Pa), and the contact
+    state at the requested sample instants (True = open)."""
+
+    samples_open: NDArray[np.bool_]
     mu: NDArray[np.float64]
     phi: NDArray[np.float64]
     scar_m: NDArray[np.float64]
     pressure_pa: NDArray[np.float64]
-    samples_open: NDArray[np.bool_]
 
 
 class ContactModel:
@@ -187,7 +190,7 @@ class ContactModel:
         self.volume_m3 = float(vol[-1])
         self.theta = float(theta[-1])
         mu = f.mu_metal * (1.0 - phi) + f.mu_film * phi
-        return _Windows(mu, phi, np.asarray(d), np.asarray(pressure), samples)
+        return _Windows(samples, mu, phi, np.asarray(d), np.asarray(pressure))
 
     def step(
         self, dt_s: float, sliding_distance_m: float, temperature_c: float, normal_force_n: float

@@ -61,13 +61,13 @@ class Simulation:
         self,
         controller: Controller,
         *,
+        normal_force_n: float = 6.0,
         plant: PlantParams | None = None,
         rig: RigParams | None = None,
+        x_limit_m: float = math.inf,
         split: LoadSplit | None = None,
-        normal_force_n: float = 6.0,
         scenario: Scenario | None = None,
         noise: SensorNoise | None = None,
-        x_limit_m: float = math.inf,
     ) -> None:
         self.plant = plant or PlantParams()
         self.rig = rig or RigParams()
@@ -83,10 +83,8 @@ class Simulation:
         self.scenario_t0_s = 0.0
         #: contact friction multiplier mu / LoadSplit.contact_mu_ref from a fluid model (set
         #: per block by the rig), and the largest it can reach (for the sub-step choice)
-        self.contact_mu_factor = 1.0
-        self.contact_mu_factor_max = 1.0
-        self.nsub = 1
-        self.nfine = 1
+        self.contact_mu_factor = self.contact_mu_factor_max = 1.0
+        self.nsub = self.nfine = 1
         self.refresh_substeps()
 
     def refresh_substeps(self) -> None:
