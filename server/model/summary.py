@@ -29,20 +29,36 @@ class RunSummary(BaseModel):
     offset_um: float | None = Field(None, description="mean offset, last 0.5 s, µm")
     thd: float | None = Field(None, description="mean THD (harmonics 2-4 over 1), last 0.5 s")
     friction_coefficient: float | None = Field(None, description="mean mu, last 0.5 s")
-    peak_voltage_v: float | None = Field(None, description="largest |coil voltage|, V")
+    peak_voltage_v: float | None = Field(
+        None, description="largest |coil voltage| of any cycle (the cycles' peak_voltage_v), V"
+    )
     t_converge_s: float | None = Field(None, description="start of the final +-1 % stretch, s")
-    recovered: bool | None = Field(None, description="true for a run marked interrupted")
+    recovered: bool | None = Field(
+        None, description="true for a run that the server found unfinished at start (interrupted)"
+    )
     friction_coefficient_mean: float | None = Field(None, description="mean mu, whole run")
     film_pct_mean: float | None = Field(None, description="mean film %, whole run")
     fluid_temperature_c_mean: float | None = Field(
         None, description="mean fluid temperature from motion start, °C"
     )
-    fluid_temperature_c_min: float | None = Field(None, description="from motion start, °C")
-    fluid_temperature_c_max: float | None = Field(None, description="from motion start, °C")
-    ambient_temperature_c_start: float | None = Field(None, description="lab air at start, °C")
-    ambient_temperature_c_end: float | None = Field(None, description="lab air at end, °C")
-    ambient_rh_pct_start: float | None = Field(None, description="lab RH at start, %")
-    ambient_rh_pct_end: float | None = Field(None, description="lab RH at end, %")
+    fluid_temperature_c_min: float | None = Field(
+        None, description="lowest fluid temperature from motion start, °C"
+    )
+    fluid_temperature_c_max: float | None = Field(
+        None, description="highest fluid temperature from motion start, °C"
+    )
+    ambient_temperature_c_start: float | None = Field(
+        None, description="lab air temperature at the test's start (the AVP's first reading), °C"
+    )
+    ambient_temperature_c_end: float | None = Field(
+        None, description="lab air temperature at the test's end (the AVP's second reading), °C"
+    )
+    ambient_rh_pct_start: float | None = Field(
+        None, description="lab relative humidity at the test's start (the AVP's first reading), %"
+    )
+    ambient_rh_pct_end: float | None = Field(
+        None, description="lab relative humidity at the test's end (the AVP's second reading), %"
+    )
     heating_time_s: float | None = Field(
         None, description="rig time from the test start to motion start (heating), s"
     )
