@@ -105,7 +105,9 @@ def test_new_channels_round_trip_through_the_recorder(rec: StorageRecorder) -> N
     from_motion = bath_c(slow["t_s"][slow["t_s"] >= MOTION_AT_S])
     assert summary.fluid_temperature_c_min == pytest.approx(from_motion.min(), abs=1e-4)
     assert summary.fluid_temperature_c_max == pytest.approx(from_motion.max(), abs=1e-4)
-    assert summary.ambient_temperature_c_start == pytest.approx(22.0)
+    # the start readings are those at motion start, as the worker takes them (not heating's)
+    assert summary.ambient_temperature_c_start == pytest.approx(22.0 + 0.01 * MOTION_AT_S)
+    assert summary.ambient_rh_pct_start == pytest.approx(45.0 - 0.02 * MOTION_AT_S, abs=1e-4)
     assert summary.ambient_rh_pct_end == pytest.approx(45.0 - 0.02 * 2.4, abs=1e-4)
     assert summary.heating_time_s == pytest.approx(MOTION_AT_S)
 
@@ -156,7 +158,7 @@ def test_csvs_carry_the_new_columns_at_the_end_and_the_summary(rec: StorageRecor
     assert slow["fluid_temperature_c"].to_numpy() == pytest.approx(
         bath_c(slow["t_s"].to_numpy() + 1.0), abs=1e-3
     )
-    assert head["summary.ambient_temperature_c_start"] == "22"
+    assert head["summary.ambient_temperature_c_start"] == "22.01"
 
     plot = slow_columns_json(row, rec.data_dir, max_points=10)
     assert plot.stride == 3 and plot.points == 9 and plot.columns["t_s"][0] == -1.0
@@ -239,7 +241,7 @@ def test_sigkill_while_recording_keeps_the_slow_series_readable(tmp_path: Path) 
         summary = RunSummary.model_validate_json(row.summary_json)
         assert summary.recovered is True and summary.heating_time_s == pytest.approx(2.0)
         assert summary.fluid_temperature_c_min == pytest.approx(bath_c(2.0), abs=1e-4)
-        assert summary.ambient_temperature_c_start == pytest.approx(22.0)
+        assert summary.ambient_temperature_c_start == pytest.approx(22.0 + 0.01 * 2.0)
         df, _ = _csv(iter_slow_csv(row, data))
         assert len(df) == n and df["t_s"].iloc[0] == -2.0
         samples, _ = _csv(iter_samples_csv(row, data, SampleWindow(decimate=1000)))

@@ -37,17 +37,28 @@ def read_slow(path: Path) -> dict[str, np.ndarray]:
     return out
 
 
-def _first_last(a: np.ndarray) -> tuple[float | None, float | None]:
-    ok = a[np.isfinite(a)]
-    if ok.size == 0:
+def _start_end(
+    t: np.ndarray, a: np.ndarray, t_motion_s: float | None
+) -> tuple[float | None, float | None]:
+    """The reading at the test's start and its last one: the latest finite reading at or
+    before motion start (as the worker's :class:`~server.runs.bath.BathMonitor` keeps it),
+    else the first one."""
+    ok = np.isfinite(a)
+    if not ok.any():
         return None, None
-    return float(ok[0]), float(ok[-1])
+    start = int(np.argmax(ok))
+    if t_motion_s is not None and math.isfinite(t_motion_s):
+        before = np.flatnonzero(ok & (t <= t_motion_s))
+        if before.size:
+            start = int(before[-1])
+    return float(a[start]), float(a[np.flatnonzero(ok)[-1]])
 
 
 def slow_summary(cols: dict[str, np.ndarray], t_motion_s: float | None) -> dict[str, float]:
     """RunSummary figures from the slow series: fluid temperature mean/min/max from motion
-    start (°C; none before motion starts), ambient air temperature (°C) and RH (%) at the
-    first and last reading, and the heating time (first slow row to motion start, s).
+    start (°C; none before motion starts), ambient air temperature (°C) and RH (%) at motion
+    start (the first reading if motion never started) and at the last reading, and the
+    heating time (first slow row to motion start, s).
     Figures without data are left out."""
     t = cols["t_s"]
     out: dict[str, float] = {}
@@ -63,7 +74,7 @@ def slow_summary(cols: dict[str, np.ndarray], t_motion_s: float | None) -> dict[
         if math.isfinite(t_motion_s):
             out["heating_time_s"] = max(0.0, float(t_motion_s - t[0]))
     for name in ("ambient_temperature_c", "ambient_rh_pct"):
-        first, last = _first_last(cols[name])
+        first, last = _start_end(t, cols[name], t_motion_s)
         if first is not None and last is not None:
             out[f"{name}_start"] = first
             out[f"{name}_end"] = last
