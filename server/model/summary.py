@@ -11,62 +11,64 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict
 
 from server.model.cycles import CycleMetrics
 
 
 class RunSummary(BaseModel):
-    """Figures of one run (units in the names)."""
+    """Figures of one run (units in the names; each described below, and so in OpenAPI)."""
 
-    model_config = ConfigDict(extra="ignore")
+    model_config = ConfigDict(extra="ignore", use_attribute_docstrings=True)
 
-    cycles: int = Field(0, description="cycles analysed over the whole run")
-    samples: int = Field(0, description="samples recorded")
-    elapsed_s: float = Field(0.0, description="rig time from the first to the last sample, s")
-    amplitude_um: float | None = Field(None, description="mean amplitude, last 0.5 s, µm")
-    rel_amplitude_error: float | None = Field(None, description="(amplitude - target) / target")
-    offset_um: float | None = Field(None, description="mean offset, last 0.5 s, µm")
-    thd: float | None = Field(None, description="mean THD (harmonics 2-4 over 1), last 0.5 s")
-    friction_coefficient: float | None = Field(None, description="mean mu, last 0.5 s")
-    peak_voltage_v: float | None = Field(
-        None, description="largest |coil voltage| of any cycle (the cycles' peak_voltage_v), V"
-    )
-    t_converge_s: float | None = Field(None, description="start of the final +-1 % stretch, s")
-    recovered: bool | None = Field(
-        None, description="true for a run that the server found unfinished at start (interrupted)"
-    )
-    friction_coefficient_mean: float | None = Field(None, description="mean mu, whole run")
-    film_pct_mean: float | None = Field(None, description="mean film %, whole run")
-    fluid_temperature_c_mean: float | None = Field(
-        None, description="mean fluid temperature from motion start, °C"
-    )
-    fluid_temperature_c_min: float | None = Field(
-        None, description="lowest fluid temperature from motion start, °C"
-    )
-    fluid_temperature_c_max: float | None = Field(
-        None, description="highest fluid temperature from motion start, °C"
-    )
-    ambient_temperature_c_start: float | None = Field(
-        None, description="lab air temperature at the test's start (the AVP's first reading), °C"
-    )
-    ambient_temperature_c_end: float | None = Field(
-        None, description="lab air temperature at the test's end (the AVP's second reading), °C"
-    )
-    ambient_rh_pct_start: float | None = Field(
-        None, description="lab relative humidity at the test's start (the AVP's first reading), %"
-    )
-    ambient_rh_pct_end: float | None = Field(
-        None, description="lab relative humidity at the test's end (the AVP's second reading), %"
-    )
-    heating_time_s: float | None = Field(
-        None, description="rig time from the test start to motion start (heating), s"
-    )
-    simulated_mwsd_um: float | None = Field(
-        None, description="simulated fluid: predicted mean wear scar diameter, µm"
-    )
-    simulated_scar_x_um: float | None = Field(None, description="simulated: along stroke, µm")
-    simulated_scar_y_um: float | None = Field(None, description="simulated: across, µm")
+    cycles: int = 0
+    """Cycles analysed over the whole run."""
+    samples: int = 0
+    """Samples recorded."""
+    elapsed_s: float = 0.0
+    """Rig time from the first to the last sample, s."""
+    amplitude_um: float | None = None
+    """Mean amplitude, last 0.5 s, µm."""
+    rel_amplitude_error: float | None = None
+    """(amplitude - target) / target."""
+    offset_um: float | None = None
+    """Mean offset, last 0.5 s, µm."""
+    thd: float | None = None
+    """Mean THD (harmonics 2-4 over 1), last 0.5 s."""
+    friction_coefficient: float | None = None
+    """Mean mu, last 0.5 s."""
+    peak_voltage_v: float | None = None
+    """Largest |coil voltage| of any cycle (the cycles' peak_voltage_v), V."""
+    t_converge_s: float | None = None
+    """Start of the final +-1 % stretch, s."""
+    recovered: bool | None = None
+    """True for a run that the server found unfinished at start (interrupted)."""
+    friction_coefficient_mean: float | None = None
+    """Mean mu, whole run."""
+    film_pct_mean: float | None = None
+    """Mean film %, whole run."""
+    fluid_temperature_c_mean: float | None = None
+    """Mean fluid temperature from motion start, °C."""
+    fluid_temperature_c_min: float | None = None
+    """Lowest fluid temperature from motion start, °C."""
+    fluid_temperature_c_max: float | None = None
+    """Highest fluid temperature from motion start, °C."""
+    ambient_temperature_c_start: float | None = None
+    """Lab air temperature at motion start (the AVP's first reading), °C."""
+    ambient_temperature_c_end: float | None = None
+    """Lab air temperature at the test's end (the AVP's second reading), °C."""
+    ambient_rh_pct_start: float | None = None
+    """Lab relative humidity at motion start (the AVP's first reading), %."""
+    ambient_rh_pct_end: float | None = None
+    """Lab relative humidity at the test's end (the AVP's second reading), %."""
+    heating_time_s: float | None = None
+    """Rig time from the test start to motion start (heating), s."""
+    simulated_mwsd_um: float | None = None
+    """Simulated fluid: predicted mean wear scar diameter, µm."""
+    simulated_scar_x_um: float | None = None
+    """Simulated: along stroke, µm."""
+    simulated_scar_y_um: float | None = None
+    """Simulated: across, µm."""
 
 
 def summarise(
