@@ -129,3 +129,32 @@ def test_time_is_stored_as_sample_counts_only_where_that_is_exact(tmp_path: Path
     assert np.array_equal(data["t_s"][:20_000], on["t_s"])
     assert np.array_equal(data["t_s"][20_000:], jitter["t_s"])
     assert path.stat().st_size - size_on > size_on  # the float64 times cost more
+
+
+def test_units_come_from_the_names_and_the_exports_keep_their_units_and_decimals() -> None:
+    from server.devices.rig import SLOW_COLUMNS
+    from server.model.cycles import CYCLE_FIELDS
+    from server.storage.cyclefile import cycle_columns
+    from server.storage.export import CYCLE_COLUMNS, SLOW_EXPORT_COLUMNS
+    from server.storage.rawfile import unit_of
+    from server.storage.runfile import slow_columns
+
+    names = ["t_s", "position_m", "amplitude_um", "voltage_v", "friction_n", "film_pct"]
+    assert [unit_of(n) for n in names] == ["s", "m", "µm", "V", "N", "%"]
+    assert unit_of("fluid_temperature_c") == "°C" and unit_of("index") == ""
+    assert unit_of("thd") == unit_of("heater_duty") == unit_of("friction_coefficient") == "1"
+    # the cycles and slow CSV / JSON / Parquet columns as the formats have always had them
+    assert [c[0] for c in CYCLE_COLUMNS] == ["index", *CYCLE_FIELDS]
+    assert [c[1] for c in CYCLE_COLUMNS] == [0, 6, 4, 4, 4, 6, 5, 6, 5, 4, 2, 3]
+    units = ["", "s", "µm", "µm", "µm", "1", "N", "1", "N", "V", "%", "°C"]
+    assert [c[2] for c in CYCLE_COLUMNS] == units
+    assert {n: (d, u) for n, d, u, _ in SLOW_EXPORT_COLUMNS} == {
+        "t_s": (3, "s"),
+        "fluid_temperature_c": (3, "°C"),
+        "heater_duty": (4, "1"),
+        "ambient_temperature_c": (3, "°C"),
+        "ambient_rh_pct": (3, "%"),
+    }
+    assert [c.name for c in slow_columns()] == list(SLOW_COLUMNS)
+    assert [c.unit for c in slow_columns()] == ["s", "°C", "1", "°C", "%"]
+    assert {c.name: c.unit for c in cycle_columns()}["amplitude_um"] == "µm"

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from server.model.cycles import CYCLE_FIELDS, CycleBatch, CycleMetrics
-from server.storage.rawfile import RawColumn, RawFormatError, RawReader
+from server.storage.rawfile import RawColumn, RawFormatError, RawReader, unit_of
 
 #: A run's cycles file: ``runs/<run_id>.cycles.hfrr`` beside its raw sample file.
 CYCLES_SUFFIX = ".cycles.hfrr"
@@ -30,21 +30,10 @@ NAMES = ("idx", *CYCLE_FIELDS)
 #: The CycleMetrics attributes of NAMES, in order.
 NAMES_OF_FIELDS = ("index", *CYCLE_FIELDS)
 
-_UNITS = {"t_s": "s", "thd": "1", "friction_coefficient": "1", "film_pct": "%"}
-
-
-def _unit(name: str) -> str:
-    if name in _UNITS:
-        return _UNITS[name]
-    for suffix, unit in (("_um", "um"), ("_n", "N"), ("_v", "V"), ("_c", "°C")):
-        if name.endswith(suffix):
-            return unit
-    return ""
-
 
 def cycle_columns() -> list[RawColumn]:
     """The file's columns: ``idx`` int64, the metrics float64 (bit for bit the values)."""
-    return [RawColumn("idx", "<i8", "")] + [RawColumn(n, "<f8", _unit(n)) for n in CYCLE_FIELDS]
+    return [RawColumn("idx", "<i8", "")] + [RawColumn(n, "<f8", unit_of(n)) for n in CYCLE_FIELDS]
 
 
 def file_columns(batch: CycleBatch) -> dict[str, np.ndarray]:

@@ -53,31 +53,52 @@ _DESCRIPTIONS = {
 #: Decimals of the exported columns that differ from their unit's default.
 _DECIMALS = {"contact_potential_v": 5}  # 10 µV: the film threshold is 7.5 mV
 
+#: Decimals of the cycle and slow exports by unit (the name's, :func:`unit_of`).
+_UNIT_DECIMALS = {"": 0, "s": 6, "µm": 4, "1": 6, "N": 5, "V": 4, "%": 2, "°C": 3}
+
+
+def _export_columns(
+    descriptions: dict[str, str], decimals: dict[str, int] | None = None
+) -> tuple[tuple[str, int, str, str], ...]:
+    """(name, decimals, unit, description) of each column: the unit from the name, the
+    decimals from the unit unless ``decimals`` says otherwise."""
+    own = decimals or {}
+    return tuple(
+        (name, own.get(name, _UNIT_DECIMALS[unit_of(name)]), unit_of(name), text)
+        for name, text in descriptions.items()
+    )
+
+
 #: Cycle CSV / JSON columns: name, decimals, unit, description.
-CYCLE_COLUMNS: tuple[tuple[str, int, str, str], ...] = (
-    ("index", 0, "", "cycle number since the run started"),
-    ("t_s", 6, "s", "end of the cycle, since the run started"),
-    ("amplitude_um", 4, "µm", "fitted first-harmonic amplitude"),
-    ("target_um", 4, "µm", "target amplitude at the end of the cycle"),
-    ("offset_um", 4, "µm", "fitted mean position"),
-    ("thd", 6, "1", "total harmonic distortion, harmonics 2-4 over the first"),
-    ("friction_mean_n", 5, "N", "mean |friction| over the cycle"),
-    ("friction_coefficient", 6, "1", "mean |friction| / mean normal force"),
-    ("normal_force_n", 5, "N", "mean normal force"),
-    ("peak_voltage_v", 4, "V", "peak |coil voltage|"),
-    ("film_pct", 2, "%", "share of samples with the contact electrically open"),
-    ("fluid_temperature_c", 3, "°C", "bath reading at the end of the cycle"),
+CYCLE_COLUMNS = _export_columns(
+    {
+        "index": "cycle number since the run started",
+        "t_s": "end of the cycle, since the run started",
+        "amplitude_um": "fitted first-harmonic amplitude",
+        "target_um": "target amplitude at the end of the cycle",
+        "offset_um": "fitted mean position",
+        "thd": "total harmonic distortion, harmonics 2-4 over the first",
+        "friction_mean_n": "mean |friction| over the cycle",
+        "friction_coefficient": "mean |friction| / mean normal force",
+        "normal_force_n": "mean normal force",
+        "peak_voltage_v": "peak |coil voltage|",
+        "film_pct": "share of samples with the contact electrically open",
+        "fluid_temperature_c": "bath reading at the end of the cycle",
+    }
 )
 #: The cycles export's own header items (CSV and Parquet): the units of its columns.
 CYCLE_ITEMS = (("units", "; ".join(f"{n} [{u or '1'}] {d}" for n, _, u, d in CYCLE_COLUMNS)),)
 
 #: Slow channel CSV / JSON columns (10 Hz): name, decimals, unit, description.
-SLOW_EXPORT_COLUMNS: tuple[tuple[str, int, str, str], ...] = (
-    ("t_s", 3, "s", "time since motion start (the heating phase before it is negative)"),
-    ("fluid_temperature_c", 3, "°C", "bath (fluid) temperature"),
-    ("heater_duty", 4, "1", "heater duty the loop commanded, 0-1"),
-    ("ambient_temperature_c", 3, "°C", "lab air temperature"),
-    ("ambient_rh_pct", 3, "%", "lab relative humidity"),
+SLOW_EXPORT_COLUMNS = _export_columns(
+    {
+        "t_s": "time since motion start (the heating phase before it is negative)",
+        "fluid_temperature_c": "bath (fluid) temperature",
+        "heater_duty": "heater duty the loop commanded, 0-1",
+        "ambient_temperature_c": "lab air temperature",
+        "ambient_rh_pct": "lab relative humidity",
+    },
+    decimals={"t_s": 3, "heater_duty": 4, "ambient_rh_pct": 3},
 )
 
 #: The end-of-test summary figures every CSV header carries (None: "not measured").
@@ -254,10 +275,8 @@ def run_origin(row: Row[Any], first_t_s: float) -> float:
 
 def open_raw(row: Row[Any], data_dir: Path) -> RawReader | None:
     """The run's raw file, or None when it has none (no samples, or a torn file header)."""
-    if not row.raw_path:
-        return None
     try:
-        return RawReader(data_dir / row.raw_path)
+        return RawReader(data_dir / row.raw_path) if row.raw_path else None
     except (FileNotFoundError, RawFormatError):
         return None
 
@@ -461,10 +480,8 @@ def cycles_columns(db: RunDatabase, run_id: str, max_points: int | None) -> Cycl
 
 def open_slow(row: Row[Any], data_dir: Path) -> dict[str, np.ndarray] | None:
     """The run's slow series (float64 columns, rig time), or None when it has none."""
-    if not row.slow_path:
-        return None
     try:
-        return read_slow(data_dir / row.slow_path)
+        return read_slow(data_dir / row.slow_path) if row.slow_path else None
     except (FileNotFoundError, RawFormatError):
         return None
 

@@ -136,12 +136,29 @@ class ChunkInfo:
         return self.offset + self.header_size + self.payload_size
 
 
+#: A name's suffix -> its unit (names carry their units: ``t_s``, ``position_m``, ...).
+UNIT_SUFFIXES = (
+    ("_s", "s"),
+    ("_m", "m"),
+    ("_um", "µm"),
+    ("_v", "V"),
+    ("_n", "N"),
+    ("_c", "°C"),
+    ("_pct", "%"),
+)
+#: Names that count (no unit).
+COUNT_NAMES = frozenset({"index", "idx"})
+
+
 def unit_of(name: str) -> str:
-    """SI unit from a column name's suffix (``_s``, ``_m``, ``_v``, ``_n``), else ''."""
-    for suffix, unit in (("_s", "s"), ("_m", "m"), ("_v", "V"), ("_n", "N")):
+    """The unit of a stored or exported column (or figure) from its name's suffix
+    (:data:`UNIT_SUFFIXES`); '' for a count, '1' for a ratio (THD, mu, heater duty)."""
+    if name in COUNT_NAMES:
+        return ""
+    for suffix, unit in UNIT_SUFFIXES:
         if name.endswith(suffix):
             return unit
-    return ""
+    return "1"
 
 
 def _fsync_dir(path: Path) -> None:

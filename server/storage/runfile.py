@@ -21,7 +21,7 @@ from server.model.values import Values
 from server.spec import TestSpec
 from server.storage.budget import SAMPLE_RATE_HZ
 from server.storage.cyclefile import cycle_columns, file_columns
-from server.storage.rawfile import RawColumn, RawWriter, sample_column
+from server.storage.rawfile import RawColumn, RawWriter, sample_column, unit_of
 
 #: Nominal rate of the slow channels, Hz (docs/storage.md).
 SLOW_RATE_HZ = 10.0
@@ -30,15 +30,6 @@ SLOW_RATE_HZ = 10.0
 #: Fast columns added after the first format; stored (and exported) after every older
 #: column, so the existing columns keep their order in the raw file and the samples CSV.
 LATE_COLUMNS = ("contact_potential_v",)
-
-#: Units of the slow channels (SLOW_COLUMNS), for the raw file header and the exports.
-SLOW_UNITS = {
-    "t_s": "s",
-    "fluid_temperature_c": "°C",
-    "heater_duty": "1",
-    "ambient_temperature_c": "°C",
-    "ambient_rh_pct": "%",
-}
 
 
 def stored_columns(block: SampleBlock) -> list[RawColumn]:
@@ -57,9 +48,7 @@ def stored_columns(block: SampleBlock) -> list[RawColumn]:
 def slow_columns() -> list[RawColumn]:
     """Columns of a run's slow-channel file: SLOW_COLUMNS, ``t_s`` float64 (the fast
     samples' clock), the rest float32 (sensor resolution is far coarser than 6e-8)."""
-    return [
-        RawColumn(c, "<f8" if c == "t_s" else "<f4", SLOW_UNITS.get(c, "")) for c in SLOW_COLUMNS
-    ]
+    return [RawColumn(c, "<f8" if c == "t_s" else "<f4", unit_of(c)) for c in SLOW_COLUMNS]
 
 
 def motion_time(run: RunRecord) -> float | None:
