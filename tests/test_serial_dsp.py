@@ -253,14 +253,14 @@ def check_centred_drive(blocks: list[SampleBlock], t_motion: float) -> dict[str,
     assert abs(r["start_offset_um"]) > 100  # the trip left it far off centre
     assert r["centred"] == 1.0 and abs(r["offset_um"]) <= 5.0
     assert abs(r["holding_v"]) <= RELAXED_V and r["relax_bursts"] >= 1
-    before = [b for b in blocks if b.centring]  # the move, and any rest samples before it
+    before = [b for b in blocks if b.before_drive]  # the move, and any rest samples before it
     t_before = column(before, "t_s")
     assert t_before[-1] < t_motion <= t_before[-1] + 1.5e-4  # the drive follows it at once
     in_move = t_before >= t_motion - r["duration_s"] - 1e-9
     assert np.count_nonzero(in_move) == round(r["duration_s"] * 1e4)  # every tick, flagged
     assert np.max(np.abs(column(before, "voltage_v")[in_move])) > 1.0  # the coil moved it
     assert abs(column(before, "position_m")[in_move][0]) > 100e-6
-    drive = [b for b in blocks if not b.centring and b.columns["t_s"][0] >= t_motion]
+    drive = [b for b in blocks if not b.before_drive and b.columns["t_s"][0] >= t_motion]
     x = column(drive, "position_m")
     assert x.size > 10_000
     first_cycle_mean = float(np.mean(x[:200]))  # one 50 Hz period
@@ -290,14 +290,25 @@ def test_a_dsp_without_the_centring_capability_drives_as_before(
 ) -> None:
     """Protocol v2 before the centring addition: no CENTRING capability, so the host sets no
     CENTRE flag, the DSP sends no CENTRING message and the drive starts at START_MOTION, off
-    centre; a CONFIGURE with CENTRE is refused at the flags byte."""
+    centre; a CONFIGURE with CENTRE is refused at the flags byte. The ticks at rest before
+    the drive (the page START_MOTION arrived in) are cut off where SLOW says the drive began:
+    the run's clock starts on the drive's first tick (it started 6-10 ms before it)."""
     emu = emulators("--without-centring")
     with connected(emu.path) as rig:
         trip_off_centre(rig)
         drive(rig, DAC_CONFIG)
         blocks = collect(rig, 0.5)
+        t_motion = rig.motion_t_s
         rig.stop()
-    assert not any(b.centring or b.centred for b in blocks)
+    assert not any(b.centred for b in blocks) and t_motion is not None
+    for b in blocks:
+        t = b.columns["t_s"]
+        assert t[-1] < t_motion or t[0] >= t_motion, (t[0], t_motion, t[-1])  # never mixed
+        assert t[-1] < t_motion or not b.before_drive
+    first_driven = next(
+        b for b in blocks if not b.before_drive and b.columns["t_s"][-1] >= t_motion
+    )
+    assert first_driven.columns["t_s"][0] == t_motion
     last_cycle = column(blocks, "position_m")[-200:]
     assert abs(np.mean(last_cycle)) > 50e-6  # still off centre after 0.5 s: no move ran
     assert "CENTRING" not in emu.text()
@@ -314,9 +325,9 @@ def stop_during_centring(rig: SerialDspRig) -> SampleBlock:
     drive(rig, DAC_CONFIG)
     deadline = time.monotonic() + 5.0
     block: SampleBlock | None = None
-    while time.monotonic() < deadline and (block is None or not block.centring):
+    while time.monotonic() < deadline and (block is None or not block.before_drive):
         block = rig.poll(0.05)
-    assert block is not None and block.centring and not block.centred
+    assert block is not None and block.before_drive and not block.centred
     rig.stop()
     assert not rig.health().driving
     wait_for(lambda: rig.health().counters["dsp_state"] == 0, timeout=2.0)

@@ -104,7 +104,8 @@ class SampleBlock:
     ``slow`` the SLOW_COLUMNS rows (10 Hz) that fell due with this block (empty dict when the
     rig has no slow channels; a block may carry zero slow rows). A block without a
     ``contact_potential_v`` column gets one of NaN (the rig has no contact channel).
-    ``centring`` marks samples of the centring move before the drive (the drive starts with
+    ``before_drive`` marks samples after the motion was asked for and before the drive: the
+    centring move's, or at rest still in flight (the drive starts with
     the first block without it); ``centred`` holds the move's result on its last block
     (``duration_s``, ``offset_um``, ``start_offset_um``, ``centred`` 1/0, ``holding_v``,
     ``relax_bursts``).
@@ -116,7 +117,7 @@ class SampleBlock:
     trip_values: dict[str, float] = field(default_factory=dict)
     extra: dict[str, np.ndarray] = field(default_factory=dict)
     slow: dict[str, np.ndarray] = field(default_factory=dict)
-    centring: bool = False
+    before_drive: bool = False
     centred: dict[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:

@@ -426,7 +426,7 @@ class RigService:
             self._bath = BathMonitor(run.spec, run.t_test_s)
         assert self._bath is not None
         heating = self.machine.state in (RunState.HEATING, RunState.STABILISING)
-        if not heating and not block.centring and math.isnan(run.t_start_s):
+        if not heating and not block.before_drive and math.isnan(run.t_start_s):
             self._motion_started(run, block, self._bath)
         trip = self._bath.feed(block.slow, float(t[-1]))
         if trip is not None:
@@ -435,8 +435,8 @@ class RigService:
             return
         if block.centred:
             self._event(CentringEvent(run_id=run.run_id, values=dict(block.centred)))
-        if block.centring:
-            self._record_before_motion(run, block)  # the centring move
+        if block.before_drive:
+            self._record_before_motion(run, block)  # the centring move, or rest before it
             return
         if heating:
             self._on_heating_block(run, block, self._bath)

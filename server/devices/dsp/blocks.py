@@ -13,11 +13,14 @@ SLOW messages (10 Hz) become ``SampleBlock.slow`` rows (``SLOW_COLUMNS``, ``t_s`
 clock as the samples); a row rides on the first block whose last sample is at or after it,
 and every row still waiting rides on the block that carries a trip (the reading that tripped).
 
-CENTRING messages (a run configured with ``ConfigFlags.CENTRE``) mark the samples before the
-drive: once the first has arrived, ticks before ``drive_index`` (the move's from
-``start_index``, and any earlier ones still in flight) go out on blocks with
-``SampleBlock.centring`` set (a block never mixes them with others), and the move's
-result rides as ``SampleBlock.centred`` on the block that reaches its end (or the next one).
+From START_MOTION's ACK on, the ticks before the drive's first (the ended CENTRING's
+``drive_index`` in a run configured with ``ConfigFlags.CENTRE``, else SLOW's
+``motion_start_index``) go out on blocks with ``SampleBlock.before_drive`` set: the centring
+move's, and those at rest still in flight. A block never mixes them with driven ticks; the
+page that holds the drive's first tick is cut there. Without CENTRE the DSP names that tick
+in a SLOW sent in START_MOTION's own tick (docs/dsp-protocol.md 8.5a); pages wait for it, at
+most ``StreamLimits.drive_wait_s``. The centring move's result rides as
+``SampleBlock.centred`` on the block that reaches its end (or the next one).
 
 A jump in the sample index ends a block; the next starts after it, and the loss is counted.
 Nothing is held back: a trip with no page left to carry it goes out on a block of zero rows,
@@ -133,13 +136,16 @@ class StreamLimits:
     ``link_lost`` -- a backstop behind the server's own ``limits.link_timeout_s``;
     ``max_queued_pages``: queue bound (the oldest page goes when it is full; 400 = 2 s at
     10 kHz); ``max_block_pages``: most pages in one block; ``max_loss_fraction``: a run trips
-    ``link_errors`` when more than this fraction of the samples of the last second were lost.
+    ``link_errors`` when more than this fraction of the samples of the last second were lost;
+    ``drive_wait_s``: after START_MOTION's ACK (no CENTRE), how long pages wait for the SLOW
+    that names the drive's first tick; without it they then count as driven, as they come.
     """
 
     stream_timeout_s: float = 2.0
     max_queued_pages: int = 400
     max_block_pages: int = 40
     max_loss_fraction: float = 0.05
+    drive_wait_s: float = 0.3
 
 
 class PageStream:
@@ -168,9 +174,13 @@ class PageStream:
         #: handed out on a block
         self._centring: Centring | None = None
         self._centred: dict[str, float] = {}
-        #: START_MOTION took effect in a run that centres: every tick before the drive's is
-        #: the move's or at rest, even before the first CENTRING message has arrived
+        #: START_MOTION took effect: every tick before the drive's is the move's or at rest,
+        #: even before the CENTRING or SLOW that names the drive's tick has arrived
         self._before_drive = False
+        #: (no CENTRE) pages wait for the drive's tick until this monotonic time
+        self._drive_wait_until: float | None = None
+        #: the page holding the drive's first tick may still need cutting there
+        self._cut_pending = False
 
     @property
     def queued(self) -> int:
@@ -204,6 +214,8 @@ class PageStream:
         self._centring = None
         self._centred = {}
         self._before_drive = False
+        self._drive_wait_until = None
+        self._cut_pending = False
 
     def add_slow(self, msg: Slow) -> None:
         """Queue a SLOW message of the run (rides on the block that reaches its tick)."""
@@ -212,13 +224,15 @@ class PageStream:
         self._slow.append(msg)
 
     def motion_acked(self) -> None:
-        """START_MOTION was acknowledged. In a run configured with ``CENTRE`` the drive
-        starts only after the move, which a CENTRING message announces; pages at rest sent
-        before that message (the partial page before the move) may reach the host after
-        the ACK and before it, and must not start the run's clock."""
+        """START_MOTION was acknowledged. Pages at rest sent before the drive (the partial
+        page before a centring move or before the drive) may reach the host after the ACK
+        and must not start the run's clock. With ``CENTRE`` the CENTRING messages say which
+        ticks are the move's; without it the pages wait for the SLOW that names the drive's
+        tick (:meth:`take_block`)."""
+        self._before_drive = self._cut_pending = True
         c = self.config
-        if c is not None and c.flags & ConfigFlags.CENTRE:
-            self._before_drive = True
+        if c is None or not c.flags & ConfigFlags.CENTRE:
+            self._drive_wait_until = time.monotonic() + self.limits.drive_wait_s
 
     def add_centring(self, msg: Centring) -> None:
         """The centring move started or ended; an ended move sets the motion start."""
@@ -236,21 +250,63 @@ class PageStream:
                 "relax_bursts": float(msg.bursts),
             }
 
-    def _is_centring(self, index: int) -> bool:
-        """DSP tick ``index`` comes before the drive of a run that centres, once START_MOTION
-        took effect: the move's, or one at rest still on its way. Neither may start the
-        run's clock. The drive's tick is the ended CENTRING's ``drive_index``, else SLOW's
-        ``motion_start_index`` (should that CENTRING be lost); unknown: before the drive."""
+    def _drive_index(self) -> int | None:
+        """The drive's first tick: the ended CENTRING's ``drive_index``, else SLOW's
+        ``motion_start_index`` (should that CENTRING be lost); None while unknown."""
+        m = self._centring
+        return m.drive_index if m is not None and m.ended else self.motion_index
+
+    def _is_before_drive(self, index: int) -> bool:
+        """DSP tick ``index`` comes before the drive, once START_MOTION took effect: the
+        centring move's, or one at rest still on its way (unknown drive: before it).
+        Neither may start the run's clock."""
         if not self._before_drive:
             return False
-        m = self._centring
-        drive = m.drive_index if m is not None and m.ended else self.motion_index
+        drive = self._drive_index()
         return drive is None or index < drive
 
-    def _take_centred(self, centring: bool, next_index: int) -> dict[str, float]:
-        """The move's result, once: on its last centring block or the first one after."""
+    def _waiting_for_drive(self) -> bool:
+        """(no CENTRE) START_MOTION was acknowledged but no SLOW has named the drive's tick
+        yet: the pages wait, unless a trip is pending or ``drive_wait_s`` has passed (then
+        they count as driven from now on, as a DSP that never names the tick needs)."""
+        if self._drive_wait_until is None:
+            return False
+        if self.motion_index is None:
+            if self.trip is None and time.monotonic() < self._drive_wait_until:
+                return True
+            self._before_drive = self._cut_pending = False
+        self._drive_wait_until = None
+        return False
+
+    def _cut_at_drive(self) -> None:
+        """Cut the queued page that holds the drive's first tick there (once per run)."""
+        drive = self._drive_index()
+        if not self._cut_pending or drive is None:
+            return
+        for i, entry in enumerate(self._pages):
+            page = entry.samples
+            if page.next_sample_index <= drive:
+                continue
+            self._cut_pending = False
+            k = -(-(drive - page.first_sample_index) // page.decimation)  # records before it
+            if 0 < k < page.records.shape[0]:
+                dec = page.decimation
+                self._pages[i] = _Page(
+                    Samples(page.first_sample_index, dec, page.records[:k]), entry.received
+                )
+                self._pages.insert(
+                    i + 1,
+                    _Page(
+                        Samples(page.first_sample_index + k * dec, dec, page.records[k:]),
+                        entry.received,
+                    ),
+                )
+            return
+
+    def _take_centred(self, before: bool, next_index: int) -> dict[str, float]:
+        """The move's result, once: on its last block before the drive or the first after."""
         m = self._centring
-        if not self._centred or m is None or (centring and next_index < m.drive_index):
+        if not self._centred or m is None or (before and next_index < m.drive_index):
             return {}
         out, self._centred = self._centred, {}
         return out
@@ -320,18 +376,22 @@ class PageStream:
 
     def take_block(self) -> SampleBlock | None:
         """Consecutive queued pages as one block (with the pending trip once the queue is
-        empty), a zero-row block for a trip alone, or None when there is nothing."""
+        empty), a zero-row block for a trip alone, or None when there is nothing (or the
+        pages wait for the drive's tick)."""
+        if self._waiting_for_drive():
+            return None
+        self._cut_at_drive()
         pages: list[Samples] = []
         expected: int | None = None
-        centring = bool(self._pages) and self._is_centring(
+        before = bool(self._pages) and self._is_before_drive(
             self._pages[0].samples.first_sample_index
         )
         while self._pages and len(pages) < self.limits.max_block_pages:
             page = self._pages[0].samples
             if expected is not None and page.first_sample_index != expected:
                 break  # a gap ends the block; the next starts after it
-            if self._is_centring(page.first_sample_index) != centring:
-                break  # the centring move's samples and the others go on separate blocks
+            if self._is_before_drive(page.first_sample_index) != before:
+                break  # ticks before the drive and the drive's go on separate blocks
             self.lag_s = time.monotonic() - self._pages[0].received
             self._pages.popleft()
             pages.append(page)
@@ -346,15 +406,15 @@ class PageStream:
         first, dec = pages[0].first_sample_index, pages[-1].decimation
         index = first + dec * np.arange(records.shape[0], dtype=np.int64)
         block = self._block(index, records, trip)
-        block.centring = centring
-        block.centred = self._take_centred(centring, int(index[-1]) + dec)
+        block.before_drive = before
+        block.centred = self._take_centred(before, int(index[-1]) + dec)
         return block
 
     def _empty_block(self, trip: PendingTrip | None) -> SampleBlock:
         self.blocks += 1
         m = self._centring
         return SampleBlock(
-            centring=m is not None and m.drive_index == MOTION_NOT_STARTED,
+            before_drive=m is not None and m.drive_index == MOTION_NOT_STARTED,
             first_index=self._k_next,
             columns={name: np.zeros(0) for name in SAMPLE_COLUMNS},
             trip=trip.reason if trip is not None else None,

@@ -512,7 +512,7 @@ class SimulatedRig:
             trip_values=values,
             extra={"true_position_m": np.ascontiguousarray(d[kernel.OUT_X])},
             slow=slow,
-            centring=centring,
+            before_drive=centring,
             centred=centred,
         )
 
