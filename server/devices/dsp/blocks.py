@@ -280,8 +280,8 @@ class PageStream:
 
     def _cut_at_drive(self) -> None:
         """Cut the queued page that holds the drive's first tick there (once per run)."""
-        drive = self._drive_index()
-        if not self._cut_pending or drive is None:
+        drive = self._drive_index() if self._cut_pending else None
+        if drive is None:
             return
         for i, entry in enumerate(self._pages):
             page = entry.samples
