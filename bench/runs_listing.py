@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from server.model.summary import RunSummary
 from server.spec import TestSpec
 from server.storage.db import RunDatabase, default_url
-from server.storage.recorder import spec_columns
+from server.storage.runfile import spec_columns
 from server.storage.schema import RunColumns
 from tests.conftest import start_server
 

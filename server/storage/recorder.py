@@ -38,7 +38,6 @@ from typing import Any, Literal, Protocol
 import numpy as np
 from sqlalchemy import Connection
 
-from server import __version__
 from server.config import Settings
 from server.devices.rig import SampleBlock
 from server.model.cycles import CycleBatch
@@ -72,7 +71,7 @@ from server.storage.rawfile import RawColumn, RawWriter, _fsync_dir
 from server.storage.recovery import recover_interrupted
 from server.storage.replica import attach_shared
 from server.storage.retention import RetentionPolicy, RetentionTask
-from server.storage.runfile import OpenRun, RunSnap, motion_time, stored_columns
+from server.storage.runfile import OpenRun, RunSnap, motion_time, spec_columns, stored_columns
 from server.storage.slow import fill_summary
 
 log = logging.getLogger("hfrr.storage")
@@ -669,20 +668,6 @@ class StorageRecorder:
             ) from exc
         log.warning("run log works again after: %s", self.error)
         self.error = None
-
-
-def spec_columns(spec: TestSpec) -> RunColumns:
-    """The run row's columns that come from its spec (and this software's version)."""
-    return {
-        "spec_json": spec.model_dump_json(),
-        "recipe": spec.recipe,
-        "controller": spec.controller.value,
-        "gains_json": dumps(spec.gains),
-        "operator": spec.operator,
-        "sample_label": spec.sample_label,
-        "specimen_label": spec.specimen_label,
-        "software_version": __version__,
-    }
 
 
 def make_recorder(settings: Settings, *, conformance: Conformance | None = None) -> StorageRecorder:

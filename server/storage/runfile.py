@@ -21,7 +21,9 @@ from server.model.values import Values
 from server.spec import TestSpec
 from server.storage.budget import SAMPLE_RATE_HZ
 from server.storage.cyclefile import cycle_columns, file_columns
+from server.storage.db import dumps
 from server.storage.rawfile import RawColumn, RawWriter, sample_column, unit_of
+from server.storage.schema import RunColumns
 
 #: Nominal rate of the slow channels, Hz (docs/storage.md).
 SLOW_RATE_HZ = 10.0
@@ -253,6 +255,20 @@ class OpenRun:
             "software_version": __version__,
             "created_at": time.time(),
         }
+
+
+def spec_columns(spec: TestSpec) -> RunColumns:
+    """The run row's columns that come from its spec (and this software's version)."""
+    return {
+        "spec_json": spec.model_dump_json(),
+        "recipe": spec.recipe,
+        "controller": spec.controller.value,
+        "gains_json": dumps(spec.gains),
+        "operator": spec.operator,
+        "sample_label": spec.sample_label,
+        "specimen_label": spec.specimen_label,
+        "software_version": __version__,
+    }
 
 
 def _slow_column(rows: list[dict[str, np.ndarray]], name: str) -> np.ndarray:
