@@ -7,6 +7,7 @@ import io
 import json
 import math
 import os
+import sqlite3
 import threading
 import time
 from collections.abc import Iterator
@@ -19,6 +20,7 @@ import pytest
 from sqlalchemy import create_engine, inspect, text
 
 from server.devices.sim.simulated_rig import SimulatedRig
+from server.model.errors import Unanswered
 from server.model.events import ControlAction, StateChange
 from server.model.states import RunState
 from server.runs.manager import RigService, StorageError
@@ -439,6 +441,33 @@ def test_operator_actions_are_logged_with_who(recorder: StorageRecorder) -> None
     assert isinstance(last, StateChange) and (last.state, last.by) == ("stopped", "op@a")
     assert actions[0] < len(events) - 1  # logged before the state change it caused
     assert get_row(recorder.db, run_id).state == "stopped"
+
+
+def test_a_deletion_the_busy_writer_did_not_take_in_time_is_withdrawn(tmp_path: Path) -> None:
+    """The writer is stuck on a commit (another connection holds SQLite's write lock) when a
+    deletion comes: the caller gets Unanswered after its timeout, and once the writer is
+    free the run is still there (before, it was deleted later, after the 503)."""
+    rec = StorageRecorder(tmp_path / "data", rig_id="sim-1")
+    try:
+        run_id = _recorded_run(rec, duration_s=0.2)
+        lock = sqlite3.connect(tmp_path / "data" / "runs.db", isolation_level=None)
+        lock.execute("BEGIN EXCLUSIVE")
+        try:
+            rec.event(None, ControlAction(action="queue_pause", by="test"))
+            stuck = threading.Thread(target=rec.flush)  # the writer blocks in its commit
+            stuck.start()
+            with pytest.raises(Unanswered, match="withdrawn and will not run"):
+                rec.delete(run_id, "ann", timeout_s=0.5)
+        finally:
+            lock.rollback()
+            lock.close()
+        stuck.join(30.0)
+        rec.flush()
+        assert rec.db.get_run(run_id) is not None  # not deleted behind the operator's back
+        deleted, _ = rec.delete(run_id, "ann")  # a deletion it takes goes through
+        assert deleted.deleted == run_id and rec.db.get_run(run_id) is None
+    finally:
+        rec.close()
 
 
 def test_disk_space_refusal(tmp_path: Path) -> None:

@@ -16,11 +16,14 @@ import concurrent.futures
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TypeVar
 
 from server.model.errors import Unanswered
 from server.model.rig import RigSnapshot
 
 log = logging.getLogger("hfrr.worker")
+
+T = TypeVar("T")
 
 #: Commands the worker runs even when their caller has withdrawn them.
 SAFE_COMMANDS = frozenset({"stop", "abort", "halt"})
@@ -55,26 +58,29 @@ class Command:
             self.future.set_exception(exc)
 
 
-def wait_answer(fut: concurrent.futures.Future[RigSnapshot], timeout_s: float) -> RigSnapshot:
+def wait_answer(
+    fut: concurrent.futures.Future[T], timeout_s: float, worker: str = "the control worker"
+) -> T:
     """The worker's answer to a command (its error is raised here), waiting ``timeout_s``.
 
-    When the worker has not taken the command by then it is withdrawn and
-    :class:`Unanswered` raised; when it has, its answer is awaited another ``timeout_s``
-    (handlers are short), then :class:`Unanswered` says it was taken.
+    When the worker has not taken the command by then (``set_running_or_notify_cancel``) it
+    is withdrawn and :class:`Unanswered` raised; when it has, its answer is awaited another
+    ``timeout_s`` (handlers are short), then :class:`Unanswered` says it was taken.
+    ``worker`` names the thread in the messages (the run log writer takes deletions).
     """
     try:
         return fut.result(timeout_s)
     except TimeoutError:
         if fut.cancel():
             raise Unanswered(
-                f"the control worker did not take the command within {timeout_s:g} s; "
+                f"{worker} did not take the command within {timeout_s:g} s; "
                 "it was withdrawn and will not run"
             ) from None
     try:
         return fut.result(timeout_s)
     except TimeoutError:
         raise Unanswered(
-            f"the control worker took the command but did not finish it within {2 * timeout_s:g} s"
+            f"{worker} took the command but did not finish it within {2 * timeout_s:g} s"
         ) from None
 
 

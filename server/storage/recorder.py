@@ -55,6 +55,7 @@ from server.model.states import ACTIVE, RunState
 from server.model.summary import RunSummary
 from server.recipes import ConformanceReport
 from server.reports.digest import store_digest as store_raw_digest
+from server.runs.commands import wait_answer
 from server.spec import TestSpec
 from server.storage.budget import (
     DEFAULT_MIN_FREE_MB,
@@ -256,10 +257,12 @@ class StorageRecorder:
     ) -> tuple[Deleted, ControlAction]:
         """Delete a run (raw file, cycles, events, row) through the writer, so nothing
         queued for it lands afterwards; logs a ``delete_run`` event (returned with the
-        result). Raises :class:`RunInProgress` or :class:`UnknownRun`."""
+        result). Raises :class:`RunInProgress` or :class:`UnknownRun`, or
+        :class:`~server.model.errors.Unanswered` when the writer did not take it within
+        ``timeout_s`` (then it is withdrawn: the run stays) or did not finish it."""
         fut: concurrent.futures.Future[tuple[Deleted, ControlAction]] = concurrent.futures.Future()
         self._q.put(("delete", run_id, by, fut))
-        return fut.result(timeout_s)
+        return wait_answer(fut, timeout_s, "the run log writer")
 
     def retain_swap(
         self, run_id: str, tmp: Path | None, rel: str, factor: int | None, timeout_s: float = 600.0
@@ -567,6 +570,9 @@ class StorageRecorder:
     def _on_delete(
         self, run_id: str, by: str, fut: concurrent.futures.Future[tuple[Deleted, ControlAction]]
     ) -> None:
+        if not fut.set_running_or_notify_cancel():
+            log.warning("deletion of run %s withdrawn by its caller: not done", run_id)
+            return
         try:
             if run_id in self._open:
                 raise RunInProgress(f"run {run_id} is still being recorded")

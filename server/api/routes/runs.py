@@ -19,6 +19,7 @@ from fastapi.types import DecoratedCallable
 from sqlalchemy.engine import Row
 
 from server.api.deps import RunLogDep, ServiceDep, Viewer, Who
+from server.model.errors import Unanswered
 from server.model.runlog import CycleColumns, Deleted, RunDescription, RunDetail, RunList
 from server.model.states import ACTIVE, RunState
 from server.storage.db import RunFilter
@@ -227,11 +228,7 @@ def delete_run(run_id: str, rec: RunLogDep, svc: ServiceDep, who: Who) -> Delete
         raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from exc
     except UnknownRun:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no run {run_id!r}") from None
-    except concurrent.futures.TimeoutError as exc:
-        raise HTTPException(
-            status.HTTP_503_SERVICE_UNAVAILABLE,
-            "the run log writer did not answer; the deletion stays queued and may still "
-            "happen: list the runs again",
-        ) from exc
+    except Unanswered as exc:
+        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, str(exc)) from exc
     svc.note(event)
     return result
