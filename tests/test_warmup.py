@@ -141,3 +141,32 @@ def test_a_warm_up_longer_than_the_link_timeout_does_not_trip_the_first_run(
     assert took[0] > timeout_s, f"the warm-up took {took[0]} s: nothing was tested"
     assert state["state"] == "completed", state
     assert run["outcome"] == "completed" and run["reason"] == "duration_reached", run
+
+
+FREEZE_SCRIPT = r"""
+import gc, json
+from server.devices.sim.simulated_rig import SimulatedRig
+from server.runs.manager import RigService
+before = gc.get_freeze_count()
+svc = RigService(SimulatedRig(speed=None), lambda m: None, rig_id="sim-1")
+svc.start_worker()
+first = gc.get_freeze_count()
+second = RigService(SimulatedRig(speed=None), lambda m: None, rig_id="sim-2")
+second.start_worker()
+print(json.dumps({"before": before, "first": first, "again": gc.get_freeze_count()}))
+second.shutdown()
+svc.shutdown()
+"""
+
+
+def test_the_start_up_heap_is_frozen_once_before_the_rig_is_connected() -> None:
+    """After the worker starts, what start-up loaded is out of the garbage collector's walks
+    (a full collection of it held the GIL 60-100 ms, bench/gc_pause.py); a second service
+    in the process freezes nothing more."""
+    out = subprocess.run(
+        [sys.executable, "-c", FREEZE_SCRIPT], cwd=ROOT, capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    counts = json.loads(out.stdout.strip().splitlines()[-1])
+    assert counts["before"] == 0 and counts["first"] > 50_000, counts
+    assert counts["again"] == counts["first"], counts

@@ -47,7 +47,7 @@ from server.runs.cycles import CycleAnalyzer
 from server.runs.interlocks import Interlocks, Trip, link_timeout
 from server.runs.pages import contact_column, latest_slow, page_slow, strided
 from server.runs.state import StateMachine, Transition
-from server.runs.warmup import warm_up
+from server.runs.warmup import freeze_heap, warm_up
 from server.spec import Checklist, TestSpec
 
 log = logging.getLogger("hfrr.worker")
@@ -151,10 +151,12 @@ class RigService:
 
     # -- lifecycle ----------------------------------------------------------------------
     def start_worker(self) -> None:
-        """Load the run path's compiled code (:mod:`server.runs.warmup`), connect the rig and
-        start the worker thread. Before the rig is connected nothing streams and nobody
-        waits: the server answers requests only after this."""
+        """Load the run path's compiled code and freeze the start-up heap
+        (:mod:`server.runs.warmup`), connect the rig and start the worker thread. Before the
+        rig is connected nothing streams and nobody waits: the server answers requests only
+        after this."""
         warm_up(TestSpec(), self.bus_voltage_v)
+        freeze_heap()
         self.rig_info = self.rig.connect()
         self.link_ok = True
         self._thread = threading.Thread(target=self._loop, name="hfrr-rig-worker", daemon=True)

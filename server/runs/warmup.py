@@ -12,10 +12,18 @@ server answers requests (:meth:`RigService.start_worker`): on a fresh install it
 for seconds, and done at the first START instead it kept the worker from polling the rig
 (the simulated rig's last sample then looked older than ``link_timeout_s``: ``link_lost``
 at arming) and from answering the START in time (HTTP 504).
+
+:func:`freeze_heap` then takes what start-up loaded (modules, numba's tables, the app) out of
+the cyclic garbage collector's reach (``gc.freeze``). A full collection holds the GIL while it
+walks every tracked object: with the ~185,000 of a started server it took 60-100 ms
+(``bench/gc_pause.py``: 9 such collections in 20 s of a ``--speed max`` test, up to 97 ms),
+long enough, with the rest of a loaded machine's delays, to overflow the DSP's page buffer.
+Frozen objects are never collected, so only what exists at start-up is frozen.
 """
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import threading
@@ -36,6 +44,7 @@ _PERIOD_S = 1e-4
 
 _lock = threading.Lock()
 _done = False
+_frozen = False
 
 
 def synthetic_block(spec: TestSpec, cycles: int = 3) -> SampleBlock:
@@ -76,3 +85,21 @@ def warm_up(spec: TestSpec, bus_voltage_v: float) -> float | None:
         took = time.perf_counter() - t0
     log.info("run path's compiled code loaded in %.2f s (before the rig is connected)", took)
     return took
+
+
+def freeze_heap() -> None:
+    """Collect once, then freeze every object the process holds (``gc.freeze``): later
+    collections walk only what is made afterwards. Once per process."""
+    global _frozen
+    with _lock:
+        if _frozen:
+            return
+        t0 = time.perf_counter()
+        gc.collect()
+        gc.freeze()
+        _frozen = True
+    log.info(
+        "start-up heap frozen: %d objects out of the GC's walks (%.2f s)",
+        gc.get_freeze_count(),
+        time.perf_counter() - t0,
+    )
